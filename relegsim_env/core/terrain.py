@@ -1,0 +1,341 @@
+"""Terrain of the simulation: field types and their effects, seeded map generation, paths and line of sight.
+
+Everything the rest of the simulation needs from the map is precomputed here once per scenario
+(static planes, the movement graph) so the per-step work stays small.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class FieldType:
+    """One kind of terrain cell.
+
+    :param code: integer stored in the field-type raster
+    :param name: human name (also accepted in user rasters' legends)
+    :param move_cost: movement points to enter the cell (``inf``: impassable for ground units)
+    :param cover: fraction of incoming damage absorbed by a unit standing here
+    :param concealment: fraction by which the cell shortens the range at which a unit here is detected
+    :param los_block: how much a cell between observer and target obstructs the view (a line is blocked at 1.0)
+    :param color: RGB used by the renderer
+    """
+
+    code: int
+    name: str
+    move_cost: float
+    cover: float
+    concealment: float
+    los_block: float
+    color: tuple[int, int, int]
+
+
+OPEN, ROAD, AGRICULTURE, FOREST, HILL, WATER, URBAN = range(7)
+
+FIELD_TYPES: tuple[FieldType, ...] = (
+    FieldType(OPEN, "open", 1.0, 0.0, 0.0, 0.0, (196, 208, 150)),
+    FieldType(ROAD, "road", 0.5, 0.0, 0.0, 0.0, (150, 150, 150)),
+    FieldType(AGRICULTURE, "agriculture", 1.25, 0.1, 0.15, 0.05, (226, 204, 122)),
+    FieldType(FOREST, "forest", 2.0, 0.4, 0.6, 0.34, (46, 112, 52)),
+    FieldType(HILL, "hill", 1.6, 0.25, 0.2, 0.0, (150, 118, 82)),
+    FieldType(WATER, "water", INF, 0.0, 0.0, 0.0, (64, 112, 200)),
+    FieldType(URBAN, "urban", 1.2, 0.5, 0.5, 0.5, (120, 96, 96)),
+)
+FIELD_BY_NAME = {f.name: f for f in FIELD_TYPES}
+
+MOVE_COST = np.array([f.move_cost for f in FIELD_TYPES], dtype=np.float64)
+COVER = np.array([f.cover for f in FIELD_TYPES], dtype=np.float32)
+CONCEALMENT = np.array([f.concealment for f in FIELD_TYPES], dtype=np.float32)
+LOS_BLOCK = np.array([f.los_block for f in FIELD_TYPES], dtype=np.float32)
+COLORS = np.array([f.color for f in FIELD_TYPES], dtype=np.uint8)
+
+EYE_HEIGHT = 0.02  # observers stand a little above the ground (elevation is in [0, 1])
+
+
+@dataclass(frozen=True)
+class TerrainParams:
+    """How a generated map looks; every level sets these (see :mod:`relegsim_env.core.levels`).
+
+    :param forest: share of land covered by forest patches
+    :param agriculture: share of land covered by fields
+    :param hills: share of land above the hill line
+    :param lakes: share of the map under lakes
+    :param river: whether a river crosses the map (crossable only at bridges)
+    :param urban: number of small villages along the roads
+    """
+
+    forest: float = 0.1
+    agriculture: float = 0.15
+    hills: float = 0.08
+    lakes: float = 0.0
+    river: bool = False
+    urban: int = 0
+
+
+def value_noise(rng: np.random.Generator, n: int, octaves: tuple[int, ...] = (4, 8, 16)) -> np.ndarray:
+    """Smooth fractal noise in [0, 1] on an ``n x n`` grid (bilinear value noise, summed over octaves)."""
+    out = np.zeros((n, n), dtype=np.float64)
+    total = 0.0
+    for i, cells in enumerate(octaves):
+        grid = rng.random((cells + 1, cells + 1))
+        coords = np.linspace(0, cells, n, endpoint=False)
+        i0 = coords.astype(int)
+        f = coords - i0
+        f = f * f * (3 - 2 * f)  # smoothstep avoids visible grid lines
+        a = grid[i0][:, i0] * (1 - f)[None, :] + grid[i0][:, i0 + 1] * f[None, :]
+        b = grid[i0 + 1][:, i0] * (1 - f)[None, :] + grid[i0 + 1][:, i0 + 1] * f[None, :]
+        layer = a * (1 - f)[:, None] + b * f[:, None]
+        weight = 0.5**i
+        out += weight * layer
+        total += weight
+    out /= total
+    lo, hi = out.min(), out.max()
+    return (out - lo) / max(hi - lo, 1e-9)
+
+
+def _quantile_mask(values: np.ndarray, share: float, allowed: np.ndarray) -> np.ndarray:
+    """The ``share`` of allowed cells with the highest values."""
+    if share <= 0 or not allowed.any():
+        return np.zeros_like(allowed)
+    threshold = np.quantile(values[allowed], 1.0 - min(share, 1.0))
+    return allowed & (values >= threshold)
+
+
+class Terrain:
+    """A square map of field types with elevation, and everything derived from it that never changes.
+
+    :param field: ``(n, n)`` int raster of field-type codes (row = y, column = x)
+    :param elevation: ``(n, n)`` float raster in [0, 1]; derived from the field types when omitted
+    """
+
+    def __init__(self, field: np.ndarray, elevation: np.ndarray | None = None) -> None:
+        field = np.asarray(field)
+        if field.ndim != 2 or field.shape[0] != field.shape[1]:
+            raise ValueError(f"terrain raster must be square 2-D, got shape {field.shape}")
+        if not 16 <= field.shape[0] <= 64:
+            raise ValueError(f"map size must be between 16 and 64, got {field.shape[0]}")
+        if field.min() < 0 or field.max() >= len(FIELD_TYPES):
+            raise ValueError(f"field codes must be in 0..{len(FIELD_TYPES) - 1}, got {field.min()}..{field.max()}")
+        self.size = n = int(field.shape[0])
+        self.field = field.astype(np.int8)
+        if elevation is None:
+            elevation = np.where(self.field == HILL, 0.8, 0.3).astype(np.float64)
+        self.elevation = np.clip(np.asarray(elevation, dtype=np.float32), 0.0, 1.0)
+        if self.elevation.shape != self.field.shape:
+            raise ValueError("elevation must have the same shape as the field raster")
+        self.move_cost = MOVE_COST[self.field]
+        self.passable = np.isfinite(self.move_cost)
+        self.cover = COVER[self.field]
+        self.concealment = CONCEALMENT[self.field]
+        self.los_block = LOS_BLOCK[self.field]
+        self._graph = self._movement_graph()
+        self._distance_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._los_cache: dict[int, bool] = {}
+        self._view_cache: dict[tuple[int, int], np.ndarray] = {}
+        ys, xs = np.mgrid[0:n, 0:n]
+        self._grid_y = ys
+        self._grid_x = xs
+
+    # ------------------------------------------------------------------ movement
+    def _movement_graph(self) -> csr_matrix:
+        return grid_graph(self.move_cost, diagonal=True)
+
+    def distances_to(self, cell: int) -> tuple[np.ndarray, np.ndarray]:
+        """Path costs from every cell to ``cell`` and each cell's next step towards it (-9999: none). Cached."""
+        hit = self._distance_cache.get(cell)
+        if hit is None:
+            dist, pred = dijkstra(self._graph, directed=True, indices=cell, return_predecessors=True)
+            if len(self._distance_cache) > 256:
+                self._distance_cache.clear()
+            hit = (dist, pred)
+            self._distance_cache[cell] = hit
+        return hit
+
+    def nearest_passable(self, x: int, y: int) -> tuple[int, int]:
+        """The passable cell closest (straight line) to ``(x, y)``."""
+        if self.passable[y, x]:
+            return x, y
+        d = (self._grid_x - x) ** 2 + (self._grid_y - y) ** 2
+        d = np.where(self.passable, d, np.iinfo(np.int64).max)
+        k = int(np.argmin(d))
+        return k % self.size, k // self.size
+
+    def reachable_from(self, x: int, y: int) -> np.ndarray:
+        """Boolean raster of cells a ground unit can reach from ``(x, y)``."""
+        dist, _ = self.distances_to(y * self.size + x)
+        return np.isfinite(dist).reshape(self.size, self.size)
+
+    # ------------------------------------------------------------------ sight
+    def line_of_sight(self, ax: int, ay: int, bx: int, by: int) -> bool:
+        """Whether an observer at ``a`` sees cell ``b`` (forest/urban in between and higher ground block). Cached."""
+        n2 = self.size * self.size
+        a, b = ay * self.size + ax, by * self.size + bx
+        key = a * n2 + b if a <= b else b * n2 + a
+        hit = self._los_cache.get(key)
+        if hit is None:
+            hit = bool(self._visible_cells(ax, ay, np.array([bx]), np.array([by]))[0])
+            if len(self._los_cache) > 200_000:
+                self._los_cache.clear()
+            self._los_cache[key] = hit
+        return hit
+
+    def _visible_cells(self, ax: int, ay: int, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
+        """Vectorized line of sight from one observer to many cells, sampled along each line."""
+        length = np.maximum(np.abs(bx - ax), np.abs(by - ay))
+        steps = int(length.max()) if length.size else 0
+        if steps <= 1:
+            return np.ones(bx.shape, dtype=bool)
+        t = (np.arange(1, steps) / steps)[None, :]  # interior samples only
+        # Scale every line to its own length so short lines are not over-sampled past their end.
+        frac = t * (steps / np.maximum(length, 1))[:, None]
+        inside = frac < 1.0
+        px = np.rint(ax + (bx - ax)[:, None] * frac).astype(np.int64).clip(0, self.size - 1)
+        py = np.rint(ay + (by - ay)[:, None] * frac).astype(np.int64).clip(0, self.size - 1)
+        block = np.where(inside, self.los_block[py, px], 0.0).sum(axis=1)
+        h0 = self.elevation[ay, ax] + EYE_HEIGHT
+        h1 = self.elevation[by, bx] + EYE_HEIGHT
+        line_h = h0 + (h1 - h0)[:, None] * np.minimum(frac, 1.0)
+        above = np.where(inside, self.elevation[py, px] > line_h + 0.01, False).any(axis=1)
+        return (block < 1.0) & ~above
+
+    def view(self, x: int, y: int, radius: int) -> np.ndarray:
+        """Boolean raster of the cells seen from ``(x, y)`` within ``radius``. Cached per cell and radius."""
+        key = (y * self.size + x, radius)
+        hit = self._view_cache.get(key)
+        if hit is None:
+            n = self.size
+            y0, y1, x0, x1 = max(0, y - radius), min(n, y + radius + 1), max(0, x - radius), min(n, x + radius + 1)
+            gy, gx = self._grid_y[y0:y1, x0:x1].ravel(), self._grid_x[y0:y1, x0:x1].ravel()
+            near = (gx - x) ** 2 + (gy - y) ** 2 <= radius * radius
+            gx, gy = gx[near], gy[near]
+            seen = self._visible_cells(x, y, gx, gy)
+            hit = np.zeros((n, n), dtype=bool)
+            hit[gy[seen], gx[seen]] = True
+            if len(self._view_cache) > 4096:
+                self._view_cache.clear()
+            self._view_cache[key] = hit
+        return hit
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def from_file(cls, path: str | Path) -> Terrain:
+        """Load a user raster of field types: a ``.npy`` of codes, or a palette/RGB ``.png`` in the renderer's colours.
+
+        The PNG path needs matplotlib (``pip install sb3-iobc[plots]``) to decode the image.
+        """
+        path = Path(path)
+        if path.suffix == ".npy":
+            return cls(np.load(path, allow_pickle=False))
+        if path.suffix == ".png":
+            try:
+                import matplotlib.image as mpimg
+            except ImportError as exc:  # pragma: no cover - depends on the install
+                raise ImportError("loading PNG rasters needs matplotlib: pip install 'sb3-iobc[plots]'") from exc
+            rgb = (mpimg.imread(path)[..., :3] * 255).astype(np.int64)
+            dist = ((rgb[:, :, None, :] - COLORS[None, None].astype(np.int64)) ** 2).sum(-1)
+            return cls(np.argmin(dist, axis=-1))
+        raise ValueError(f"unsupported terrain file {path.name!r}: use a .npy of field codes or a .png")
+
+
+def grid_graph(cost: np.ndarray, diagonal: bool = True) -> csr_matrix:
+    """Undirected grid graph: an edge costs the mean of both cells' entry costs times the step length."""
+    n = cost.shape[0]
+    idx = np.arange(n * n).reshape(n, n)
+    flat = cost.ravel()
+    rows, cols, weights = [], [], []
+    steps = ((0, 1), (1, 0), (1, 1), (1, -1)) if diagonal else ((0, 1), (1, 0))
+    for dy, dx in steps:
+        a = idx[0 : n - dy, max(0, -dx) : n - max(0, dx)].ravel()
+        b = idx[dy:n, max(0, dx) : n + min(0, dx)].ravel()
+        w = 0.5 * (flat[a] + flat[b]) * math.hypot(dy, dx)
+        ok = np.isfinite(w)
+        rows += [a[ok], b[ok]]
+        cols += [b[ok], a[ok]]
+        weights += [w[ok], w[ok]]
+    return csr_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))), shape=(n * n, n * n))
+
+
+def _carve_road(field: np.ndarray, elevation: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> None:
+    """Lay a road along the cheapest 4-connected route between two cells; water on the way becomes a bridge."""
+    n = field.shape[0]
+    cost = np.where(field == WATER, 12.0, MOVE_COST[np.where(field == WATER, OPEN, field)]) + 2.0 * elevation
+    s, g = start[1] * n + start[0], goal[1] * n + goal[0]
+    _, pred = dijkstra(grid_graph(cost, diagonal=False), directed=True, indices=g, return_predecessors=True)
+    k = s
+    while k >= 0:
+        field[k // n, k % n] = ROAD
+        if k == g:
+            break
+        k = int(pred[k])
+
+
+def generate_terrain(
+    rng: np.random.Generator,
+    size: int,
+    params: TerrainParams,
+    roads: list[tuple[tuple[int, int], tuple[int, int]]],
+    clear: Sequence[tuple[int, int, int, int]] = (),
+) -> Terrain:
+    """Seeded terrain: noise elevation → hills, lakes and a river; forest and fields; roads joining given places.
+
+    Roads are laid last and bridge any water they cross, so every pair of places they join is reachable.
+    ``clear`` boxes ``(x0, y0, x1, y1)`` are kept free of water (start zones, target areas).
+    """
+    n = size
+    elevation = value_noise(rng, n)
+    field = np.full((n, n), OPEN, dtype=np.int8)
+    land = np.ones((n, n), dtype=bool)
+    if params.lakes > 0:
+        lakes = _quantile_mask(-elevation, params.lakes, land)
+        field[lakes] = WATER
+        land &= ~lakes
+    if params.river:
+        # A meandering river across the map, perpendicular to a random axis.
+        horizontal = bool(rng.integers(2))
+        pos = float(rng.uniform(0.35, 0.65) * n)
+        width = 1 + int(n >= 48)
+        drift = 0.0
+        for i in range(n):
+            drift = 0.85 * drift + rng.normal(0, 0.6)
+            pos = float(np.clip(pos + drift, 2, n - 3))
+            lo, hi = int(pos), int(pos) + width
+            if horizontal:
+                field[lo:hi, i] = WATER
+            else:
+                field[i, lo:hi] = WATER
+        land = field != WATER
+    hills = _quantile_mask(elevation, params.hills, land)
+    field[hills] = HILL
+    forest_noise = value_noise(rng, n, (6, 12))
+    forest = _quantile_mask(forest_noise, params.forest, land & ~hills)
+    field[forest] = FOREST
+    agri_noise = value_noise(rng, n, (5, 10))
+    agri = _quantile_mask(agri_noise, params.agriculture, field == OPEN)
+    field[agri] = AGRICULTURE
+    for x0, y0, x1, y1 in clear:
+        sub = field[y0 : y1 + 1, x0 : x1 + 1]
+        sub[sub == WATER] = OPEN
+    for a, b in roads:
+        _carve_road(field, elevation, a, b)
+    for _ in range(params.urban):
+        road_cells = np.argwhere(field == ROAD)
+        if len(road_cells) == 0:
+            break
+        cy, cx = road_cells[rng.integers(len(road_cells))]
+        block = field[max(0, cy - 1) : cy + 2, max(0, cx - 1) : cx + 2]
+        block[(block != ROAD) & (block != WATER)] = URBAN
+    # Elevation only matters where it is visible to the player: hills are high, water is low.
+    elev = 0.15 + 0.6 * elevation
+    elev = np.where(field == HILL, np.maximum(elev, 0.75), elev)
+    elev = np.where(field == WATER, 0.05, elev)
+    return Terrain(field, elev)

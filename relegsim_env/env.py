@@ -1,0 +1,392 @@
+"""The Gymnasium env: observation rendering, the token action, rewards, levels at reset, the guide's info channel."""
+
+from __future__ import annotations
+
+import importlib
+import math
+from functools import lru_cache
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from relegsim_env.core.levels import (
+    DEFAULT_GUIDED_LEVELS,
+    LEVELS,
+    MAX_ENEMY_UNITS,
+    MAX_OWN_UNITS,
+    NUM_LEVELS,
+    SUPPORT_NAMES,
+    get_level,
+)
+from relegsim_env.core.scenario import (
+    SCENARIO_SETS,
+    VALIDATION_SCENARIOS_PER_LEVEL,
+    Scenario,
+    generate_scenario,
+    operations_levels,
+    scenario_rng,
+)
+from relegsim_env.core.sim import HIDDEN, LAST_KNOWN_DECAY, OBSERVING, ORDER_KINDS, Simulation
+from relegsim_env.core.terrain import FOREST, HILL, ROAD, URBAN, WATER, Terrain
+from relegsim_env.language import Language
+from relegsim_env.render import render_frame
+
+IMAGE_CHANNELS: tuple[str, ...] = (
+    "elevation",
+    "water",
+    "road",
+    "forest",
+    "hill_or_urban",
+    "target_area",
+    "visible",
+    "own_units",
+    "detected_enemies",
+    "last_known_enemies",
+    "known_mines",
+)
+OWN_FEATURES = 2 + 1 + 2 + 3 + len(ORDER_KINDS) + 2  # alive, x, y, strength, ammo, posture(3), order(6), order x, y
+ENEMY_FEATURES = 5  # detected, known x, y, strength, age of the information
+VECTOR_SIZE = 4 + MAX_OWN_UNITS * OWN_FEATURES + MAX_ENEMY_UNITS * ENEMY_FEATURES + len(SUPPORT_NAMES)
+
+
+def load_guide(entry_point: str, language: Language) -> Any:
+    """Instantiate a guide named ``"package.module:ClassName"`` (imported lazily, as Gymnasium entry points are)."""
+    module_name, _, attr = entry_point.partition(":")
+    if not module_name or not attr:
+        raise ValueError(f"guide entry point {entry_point!r} must look like 'package.module:ClassName'")
+    try:
+        cls = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"cannot load guide {entry_point!r}: {exc}") from exc
+    return cls(language)
+
+
+@lru_cache(maxsize=512)
+def _fixed_scenario(scenario_set: str, level: int, index: int, size: int) -> Scenario:
+    return generate_scenario(get_level(level), size, scenario_rng(scenario_set, level, index))
+
+
+class ReLeGSimEnv(gym.Env):
+    """ReLeGSim-like battalion ground-combat game with a token command language.
+
+    ## Description
+    The attacker (the agent) must capture a target area held by a scripted defender, commanding several units
+    with different capabilities over terrain that changes movement, cover, concealment and line of sight, under
+    fog of war on the higher levels. Twelve levels (``relegsim_env.core.levels.LEVELS``) run from moving one
+    platoon to a position up to a battalion-size joint operation. Paper: Curriculum Interleaved Online Behavior
+    Cloning for Complex Reinforcement Learning Applications (§3.1, §3.3, §3.4).
+
+    ## Action Space
+    ``TokenActionSpace``: ``MultiDiscrete([V] * L)``, a sentence of L tokens from the vocabulary
+    ``0 … N-1, x, y, left, right, attack, move, observe, scan, hide, recharge, drop, own_entity, enemy_entity,
+    artillery, attack_helicopter, close_air_support, mines, <colon>``, commands joined and padded by ``<colon>``.
+    Its ``token_grammar`` attribute is the grammar automaton (see :class:`relegsim_env.language.TokenGrammar`).
+    Commands that break the grammar or the mask are skipped and counted in ``info["invalid_commands"]``; allowed
+    commands that the state can no longer carry out (a second drop of a last charge) in ``info["noop_commands"]``.
+
+    ## Observation Space
+    ``Dict(image=Box(uint8, (C, N, N)), vector=Box(float32, (D,)), token_mask=Box(uint8, (K, V)))``; image channels
+    are :data:`IMAGE_CHANNELS`; the vector holds time left, level, target centre, per own unit (alive, position,
+    strength, ammunition, posture, current order), per enemy slot (detected, known position, strength, age) and
+    support uses; ``token_mask`` has one row per kind of slot (``relegsim_env.language.MASK_ROWS``).
+
+    ## Rewards
+    +1 on a win, -1 on a loss. With ``reward_shaping > 0`` also, scaled by it: the decrease of the own units'
+    mean distance to the target (potential-based, in map widths) and the share of enemy strength destroyed
+    minus the share of own strength lost, each step.
+
+    ## Starting State
+    ``reset`` samples a level from the level distribution (``set_level_distribution``; by default uniform over
+    levels 1-3, the curriculum's start) or takes ``options["level"]``, then a scenario from the scenario set.
+
+    ## Episode End
+    Terminated on a win (level's win rule), on the loss of every own unit, or when the level's ``max_steps`` pass
+    (a loss: the time left is part of the observation). Registered ids also carry a ``TimeLimit`` safety net.
+
+    ## Arguments
+    :param level: a fixed level 1..12, or ``None`` to sample from the level distribution
+    :param map_size: cells per side, 16..64 (numbers in the vocabulary follow it)
+    :param sentence_length: tokens per action sentence L
+    :param scenario_set: ``"train"``, ``"validation"`` or ``"operations"``
+    :param level_distribution: initial sampling probabilities over the 12 levels
+    :param guided_levels: levels whose guide fills ``info["guide_action"]`` (default: those with a guide, 1-3)
+    :param guides: override the guide entry point per level, e.g. ``{3: "my_pkg:MyGuide"}``
+    :param reward_shaping: scale of the shaping terms (0 disables them)
+    :param terrain_file: a ``.npy``/``.png`` field-type raster to play on instead of generated terrain
+    :param render_mode: ``"rgb_array"`` or ``"human"``
+    :param render_scale: pixels per cell in rendered frames
+
+    ## Version History
+    * v0: initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 8}
+
+    def __init__(
+        self,
+        level: int | None = None,
+        map_size: int = 64,
+        sentence_length: int = 16,
+        scenario_set: str = "train",
+        level_distribution: list[float] | np.ndarray | None = None,
+        guided_levels: tuple[int, ...] | list[int] | None = None,
+        guides: dict[int, str] | None = None,
+        reward_shaping: float = 1.0,
+        terrain_file: str | None = None,
+        render_mode: str | None = None,
+        render_scale: int | None = None,
+    ) -> None:
+        if scenario_set not in SCENARIO_SETS:
+            raise ValueError(f"scenario_set must be one of {SCENARIO_SETS}, got {scenario_set!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.terrain_override = Terrain.from_file(terrain_file) if terrain_file else None
+        if self.terrain_override is not None:
+            map_size = self.terrain_override.size
+        if not 16 <= int(map_size) <= 64:
+            raise ValueError(f"map_size must be between 16 and 64, got {map_size}")
+        self.map_size = int(map_size)
+        self.language = Language(self.map_size, sentence_length)
+        self.scenario_set = scenario_set
+        self.fixed_level = None if level is None else get_level(level).index
+        self.reward_shaping = float(reward_shaping)
+        self.render_mode = render_mode
+        self.render_scale = render_scale or max(4, 512 // self.map_size)
+        self.guided_levels = tuple(
+            DEFAULT_GUIDED_LEVELS if guided_levels is None else (get_level(k).index for k in guided_levels)
+        )
+        self.guide_entry_points = {lv.index: lv.guide for lv in LEVELS if lv.guide}
+        for k, ep in (guides or {}).items():
+            self.guide_entry_points[get_level(int(k)).index] = ep
+        missing = [k for k in self.guided_levels if k not in self.guide_entry_points]
+        if missing:
+            raise ValueError(f"guided levels {missing} have no guide; pass guides={{level: 'pkg.module:Class'}}")
+        self._guides: dict[str, Any] = {}
+
+        n, V = self.map_size, len(self.language.vocab)
+        self.action_space = self.language.action_space
+        self.observation_space = spaces.Dict(
+            {
+                "image": spaces.Box(0, 255, (len(IMAGE_CHANNELS), n, n), dtype=np.uint8),
+                "vector": spaces.Box(-1.0, 1.0, (VECTOR_SIZE,), dtype=np.float32),
+                "token_mask": spaces.Box(0, 1, (self.language.num_mask_rows, V), dtype=np.uint8),
+            }
+        )
+        self.level_probs = np.zeros(NUM_LEVELS)
+        if level_distribution is not None:
+            self.set_level_distribution(level_distribution)
+        elif scenario_set == "operations":
+            self.level_probs[[k - 1 for k in operations_levels()]] = 1.0 / len(operations_levels())
+        else:
+            self.level_probs[:3] = 1.0 / 3.0
+        self._fixed_counter = np.zeros(NUM_LEVELS + 1, dtype=np.int64)
+        self.sim: Simulation | None = None
+        self._guide: Any = None
+        self._token_mask = np.zeros((self.language.num_mask_rows, V), dtype=np.uint8)
+        self.guide_invalid_total = 0
+        self.invalid_commands_total = 0
+
+    # ------------------------------------------------------------------ levels
+    def set_level_distribution(self, probs: list[float] | np.ndarray) -> None:
+        """Set the probabilities over levels 1..12 that the next resets sample from (normalized here)."""
+        p = np.asarray(probs, dtype=np.float64).reshape(-1)
+        if p.shape != (NUM_LEVELS,):
+            raise ValueError(f"level distribution needs {NUM_LEVELS} entries (levels 1..{NUM_LEVELS}), got {p.shape[0]}")
+        if not np.all(np.isfinite(p)) or (p < 0).any() or p.sum() <= 0:
+            raise ValueError(f"level distribution must be non-negative with a positive sum, got {p.tolist()}")
+        self.level_probs = p / p.sum()
+
+    def get_level_distribution(self) -> np.ndarray:
+        return self.level_probs.copy()
+
+    # ------------------------------------------------------------------ gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"level", "scenario_index"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; known: 'level', 'scenario_index'")
+        if "level" in options:
+            level = get_level(int(options["level"])).index
+        elif self.fixed_level is not None:
+            level = self.fixed_level
+        else:
+            level = int(self.np_random.choice(NUM_LEVELS, p=self.level_probs)) + 1
+        lv = get_level(level)
+        if self.scenario_set == "train" or self.terrain_override is not None:
+            scenario = generate_scenario(lv, self.map_size, self.np_random, terrain=self.terrain_override)
+        else:
+            if "scenario_index" in options:
+                index = int(options["scenario_index"])
+            else:
+                index = int(self._fixed_counter[level] % VALIDATION_SCENARIOS_PER_LEVEL)
+                self._fixed_counter[level] += 1
+            scenario = _fixed_scenario(self.scenario_set, level, index, self.map_size)
+        self.sim = Simulation(scenario, self.np_random)
+        self._static = self._static_planes(scenario)
+        self._potential = self._distance_potential()
+        self._guide = self._guide_for(level)
+        if self._guide is not None:
+            self._guide.reset(self.sim)
+        self._episode_invalid = 0
+        obs = self._observation()
+        info: dict[str, Any] = {"level": level}
+        self._add_guide(info)
+        return obs, info
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        sim = self.sim
+        if sim is None:
+            raise RuntimeError("call reset() before step()")
+        commands, invalid = self.language.parse(action, self._token_mask)
+        noop = sim.apply(commands)
+        dealt, taken = sim.damage_dealt, sim.damage_taken
+        sim.step()
+        reward = 0.0
+        if self.reward_shaping:
+            potential = self._distance_potential()
+            reward += 0.5 * (potential - self._potential)
+            self._potential = potential
+            enemy_total = sum(e.kind.strength for e in sim.enemies) or 1.0
+            own_total = sum(u.kind.strength for u in sim.own)
+            reward += 0.5 * ((sim.damage_dealt - dealt) / enemy_total - (sim.damage_taken - taken) / own_total)
+            reward *= self.reward_shaping
+        terminated = sim.outcome is not None
+        if terminated:
+            reward += 1.0 if sim.outcome == "win" else -1.0
+        self._episode_invalid += invalid
+        self.invalid_commands_total += invalid
+        obs = self._observation()
+        info: dict[str, Any] = {"level": sim.level.index, "invalid_commands": invalid, "noop_commands": noop}
+        if terminated:
+            info["is_success"] = sim.outcome == "win"
+            info["episode_invalid_commands"] = self._episode_invalid
+            info["episode_outcome"] = sim.outcome
+        else:
+            self._add_guide(info)
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(reward), terminated, False, info
+
+    # ------------------------------------------------------------------ guide channel
+    def _guide_for(self, level: int) -> Any:
+        if level not in self.guided_levels:
+            return None
+        ep = self.guide_entry_points[level]
+        if ep not in self._guides:
+            self._guides[ep] = load_guide(ep, self.language)
+        return self._guides[ep]
+
+    def _add_guide(self, info: dict[str, Any]) -> None:
+        """Put the guide's sentence for the observation being returned into ``info["guide_action"]``."""
+        if self._guide is None or self.sim is None:
+            return
+        tokens = np.asarray(self._guide.act(self.sim), dtype=np.int64)
+        if tokens.shape == (self.language.length,) and self.language.is_valid(tokens, self._token_mask):
+            info["guide_action"] = tokens
+        else:  # a guide that breaks the mask is a bug in the guide: report it, never send it
+            self.guide_invalid_total += 1
+            info["guide_invalid"] = True
+
+    def guide_action(self) -> np.ndarray | None:
+        """The current guide's sentence for the current state (``None`` on unguided levels)."""
+        info: dict[str, Any] = {}
+        self._add_guide(info)
+        return info.get("guide_action")
+
+    # ------------------------------------------------------------------ observation
+    def _static_planes(self, scenario: Scenario) -> np.ndarray:
+        t = scenario.terrain
+        img = np.zeros((len(IMAGE_CHANNELS), self.map_size, self.map_size), dtype=np.uint8)
+        img[0] = (t.elevation * 255).astype(np.uint8)
+        img[1] = (t.field == WATER) * 255
+        img[2] = (t.field == ROAD) * 255
+        img[3] = (t.field == FOREST) * 255
+        img[4] = np.isin(t.field, (HILL, URBAN)) * 255
+        x0, y0, x1, y1 = scenario.target
+        img[5, y0 : y1 + 1, x0 : x1 + 1] = 255
+        return img
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        sim = self.sim
+        assert sim is not None
+        n = self.map_size
+        img = self._static.copy()
+        img[6] = sim.visible * np.uint8(255) if sim.level.fog else 255
+        vec = np.zeros(VECTOR_SIZE, dtype=np.float32)
+        vec[0] = 1.0 - sim.t / sim.level.max_steps
+        vec[1] = sim.level.index / NUM_LEVELS
+        cx, cy = sim.scenario.target_center
+        vec[2], vec[3] = cx / n, cy / n
+        o = 4
+        for u in sim.own:
+            if u.alive:
+                img[7, u.y, u.x] = max(img[7, u.y, u.x], 64 + int(191 * u.strength / u.kind.strength))
+                vec[o : o + 5] = (1.0, u.x / n, u.y / n, u.strength / u.kind.strength, u.ammo / u.kind.ammunition)
+                vec[o + 5 + (1 if u.posture == HIDDEN else 2 if u.posture == OBSERVING else 0)] = 1.0
+                vec[o + 8 + u.order] = 1.0
+                if u.order in (1, 2):  # move / attack: where to
+                    tx, ty = u.order_args if u.order == 1 else sim.known_enemy_cell(u.order_args[0])
+                    vec[o + 8 + len(ORDER_KINDS)] = tx / n
+                    vec[o + 9 + len(ORDER_KINDS)] = ty / n
+            o += OWN_FEATURES
+        o = 4 + MAX_OWN_UNITS * OWN_FEATURES
+        for e in sim.enemies:
+            seen_at = int(sim.last_seen[e.index])
+            age = sim.t - seen_at
+            if sim.detected[e.index] and e.alive:
+                img[8, e.y, e.x] = 64 + int(191 * e.strength / e.kind.strength)
+                vec[o : o + 5] = (1.0, e.x / n, e.y / n, e.strength / e.kind.strength, 0.0)
+            elif e.alive and age < LAST_KNOWN_DECAY:
+                lx, ly = int(sim.last_known[e.index, 0]), int(sim.last_known[e.index, 1])
+                img[9, ly, lx] = max(img[9, ly, lx], int(255 * (1 - age / LAST_KNOWN_DECAY)))
+                vec[o : o + 5] = (0.0, lx / n, ly / n, 0.0, age / LAST_KNOWN_DECAY)
+            o += ENEMY_FEATURES
+        for i, name in enumerate(SUPPORT_NAMES):
+            vec[o + i] = min(sim.support_uses.get(name, 0), 4) / 4.0
+        if sim.known_mines.any():
+            img[10] = sim.known_mines * np.uint8(255)
+        self._token_mask = self.language.token_mask(sim)
+        return {"image": img, "vector": vec, "token_mask": self._token_mask.copy()}
+
+    def _distance_potential(self) -> float:
+        sim = self.sim
+        assert sim is not None
+        x0, y0, x1, y1 = sim.scenario.target
+        alive = [u for u in sim.own if u.alive]
+        if not alive:
+            return 0.0
+        d = 0.0
+        for u in alive:
+            dx = max(x0 - u.x, 0, u.x - x1)
+            dy = max(y0 - u.y, 0, u.y - y1)
+            d += math.hypot(dx, dy)
+        return -d / len(alive) / self.map_size
+
+    # ------------------------------------------------------------------ rendering
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to the constructor")
+            return None
+        frame = self.render_frame()
+        if self.render_mode == "human":
+            from relegsim_env.render import show_human
+
+            show_human(frame, self.metadata["render_fps"])
+            return None
+        return frame
+
+    def render_frame(self, overlay: np.ndarray | None = None) -> np.ndarray:
+        """An RGB frame of the current state; ``overlay`` is an optional ``(N, N)`` heatmap in [0, 1] (e.g. values)."""
+        if self.sim is None:
+            raise RuntimeError("call reset() before render()")
+        return render_frame(self.sim, self.render_scale, overlay)
+
+    def close(self) -> None:
+        from relegsim_env.render import close_human
+
+        close_human()

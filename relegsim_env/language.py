@@ -1,0 +1,363 @@
+"""The command language (paper §3.3): vocabulary, grammar, its automaton, token masks, parser and text form.
+
+This module is the ONE definition of the language. The env's parser, the observation's ``token_mask``, the
+policy's grammar automaton (through :class:`TokenGrammar`, read by duck typing) and the docs' grammar table
+(``docs/gen_tables.py``) are all derived from :data:`RULES`.
+
+Grammar (one command; commands are joined by ``<colon>``, the sentence is padded with ``<colon>`` to length L)::
+
+    own_entity OWN move x NUM y NUM
+    own_entity OWN move left|right
+    own_entity OWN attack enemy_entity ENEMY [left|right]
+    own_entity OWN observe|scan|hide|recharge
+    drop artillery|attack_helicopter|close_air_support|mines x NUM y NUM
+
+The automaton protocol (what ``sb3_iobc`` reads, without importing this package) is documented on
+:class:`TokenGrammar`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+from relegsim_env.core.levels import MAX_ENEMY_UNITS, MAX_OWN_UNITS, SUPPORT_NAMES
+from relegsim_env.core.sim import Command, DropCommand, Simulation, UnitCommand
+
+WORDS: tuple[str, ...] = (
+    "x",
+    "y",
+    "left",
+    "right",
+    "attack",
+    "move",
+    "observe",
+    "scan",
+    "hide",
+    "recharge",
+    "drop",
+    "own_entity",
+    "enemy_entity",
+    "artillery",
+    "attack_helicopter",
+    "close_air_support",
+    "mines",
+    "<colon>",
+)
+COLON = "<colon>"
+STANCE_VERBS = ("observe", "scan", "hide", "recharge")
+SIDES = ("left", "right")
+
+# Base grammar states.
+START, OWN, VERB, MOVE_ARG, X_VAL, Y_KW, Y_VAL, ENEMY_KW, ENEMY_VAL, SIDE_OPT, END, SUPPORT, DROP_X, REJECT = range(14)
+STATE_NAMES = (
+    "START", "OWN", "VERB", "MOVE_ARG", "X_VAL", "Y_KW", "Y_VAL", "ENEMY_KW", "ENEMY_VAL", "SIDE_OPT", "END", "SUPPORT",
+    "DROP_X", "REJECT",
+)  # fmt: skip
+ACCEPTING = (START, SIDE_OPT, END)
+
+# Rows of the observation's token_mask: one per kind of slot.
+MASK_ROWS = ("command", "own_index", "verb", "enemy_index", "support", "coordinate", "keyword")
+ROW_COMMAND, ROW_OWN, ROW_VERB, ROW_ENEMY, ROW_SUPPORT, ROW_COORD, ROW_KEYWORD = range(len(MASK_ROWS))
+STATE_ROW = {
+    START: ROW_COMMAND, OWN: ROW_OWN, VERB: ROW_VERB, MOVE_ARG: ROW_KEYWORD, X_VAL: ROW_COORD, Y_KW: ROW_KEYWORD,
+    Y_VAL: ROW_COORD, ENEMY_KW: ROW_KEYWORD, ENEMY_VAL: ROW_ENEMY, SIDE_OPT: ROW_KEYWORD, END: ROW_KEYWORD,
+    SUPPORT: ROW_SUPPORT, DROP_X: ROW_KEYWORD, REJECT: ROW_KEYWORD,
+}  # fmt: skip
+
+# THE grammar: (state, tokens, next state). "NUM_OWN", "NUM_ENEMY", "NUM" stand for number tokens.
+RULES: tuple[tuple[int, tuple[str, ...], int], ...] = (
+    (START, ("own_entity",), OWN),
+    (START, ("drop",), SUPPORT),
+    (START, (COLON,), START),
+    (OWN, ("NUM_OWN",), VERB),
+    (VERB, ("move",), MOVE_ARG),
+    (VERB, ("attack",), ENEMY_KW),
+    (VERB, STANCE_VERBS, END),
+    (MOVE_ARG, ("x",), X_VAL),
+    (MOVE_ARG, SIDES, END),
+    (X_VAL, ("NUM",), Y_KW),
+    (Y_KW, ("y",), Y_VAL),
+    (Y_VAL, ("NUM",), END),
+    (ENEMY_KW, ("enemy_entity",), ENEMY_VAL),
+    (ENEMY_VAL, ("NUM_ENEMY",), SIDE_OPT),
+    (SIDE_OPT, SIDES, END),
+    (SIDE_OPT, (COLON,), START),
+    (END, (COLON,), START),
+    (SUPPORT, SUPPORT_NAMES, DROP_X),
+    (DROP_X, ("x",), X_VAL),
+    (REJECT, (COLON,), REJECT),
+)
+
+
+class Vocabulary:
+    """The paper's tokens for a map of ``map_size`` cells a side: ``0 … N-1`` then :data:`WORDS`."""
+
+    def __init__(self, map_size: int = 64) -> None:
+        if map_size < max(MAX_OWN_UNITS, MAX_ENEMY_UNITS):
+            raise ValueError(f"map_size {map_size} is too small to number {MAX_ENEMY_UNITS} units")
+        self.map_size = map_size
+        self.tokens: tuple[str, ...] = tuple(str(i) for i in range(map_size)) + WORDS
+        self.index = {t: i for i, t in enumerate(self.tokens)}
+        self.colon = self.index[COLON]
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def __getitem__(self, word: str) -> int:
+        return self.index[word]
+
+    def number(self, value: int) -> int:
+        return int(value)
+
+    def is_number(self, token: int) -> bool:
+        return 0 <= token < self.map_size
+
+
+@dataclass
+class TokenGrammar:
+    """A sentence grammar as a finite automaton that a policy can run in batch.
+
+    This is the duck-typed protocol ``sb3_iobc`` reads from ``action_space.token_grammar``:
+
+    :param num_states: number of automaton states ``S``
+    :param initial_state: the state before the first token
+    :param transitions: ``(S, V)`` int64, the state after emitting each token
+    :param allowed: ``(S, V)`` bool, the tokens the grammar allows in each state (never all False)
+    :param mask_rows: ``(S,)`` int64, which row of ``obs[mask_key]`` further restricts each state (-1: none)
+    :param mask_key: observation key of the ``(K, V)`` state-dependent token mask
+    :param vocabulary: the token strings, for logs
+    :param base_state: ``(S,)`` the grammar state each automaton state stands for (states here are
+        ``position x grammar state`` so that every path of length L ends in a complete sentence)
+    """
+
+    num_states: int
+    initial_state: int
+    transitions: np.ndarray
+    allowed: np.ndarray
+    mask_rows: np.ndarray
+    mask_key: str
+    vocabulary: tuple[str, ...]
+    base_state: np.ndarray
+
+
+class TokenActionSpace(spaces.MultiDiscrete):
+    """``MultiDiscrete([V] * L)`` that carries its grammar in ``token_grammar`` (see :class:`TokenGrammar`)."""
+
+    def __init__(self, grammar: TokenGrammar, sentence_length: int, seed: int | np.random.Generator | None = None) -> None:
+        super().__init__(np.full(sentence_length, len(grammar.vocabulary), dtype=np.int64), seed=seed)
+        self.token_grammar = grammar
+
+    def __repr__(self) -> str:
+        return f"TokenActionSpace(V={len(self.token_grammar.vocabulary)}, L={len(self.nvec)})"
+
+
+class Language:
+    """Everything about sentences for one map size and sentence length.
+
+    :param map_size: cells per side (numbers ``0 … map_size-1`` are tokens)
+    :param sentence_length: fixed sentence length L (default 16 fits two of the longest commands)
+    """
+
+    def __init__(self, map_size: int = 64, sentence_length: int = 16) -> None:
+        if sentence_length < 7:
+            raise ValueError(f"sentence_length must be at least 7 (one full move command), got {sentence_length}")
+        self.vocab = vocab = Vocabulary(map_size)
+        self.length = sentence_length
+        V, B = len(vocab), len(STATE_NAMES)
+        self.base_next = np.full((B, V), REJECT, dtype=np.int64)
+        for state, tokens, nxt in RULES:
+            for tok in tokens:
+                for t in self._expand(tok):
+                    self.base_next[state, t] = nxt
+        self.base_allowed = self.base_next != REJECT
+        self.base_allowed[REJECT, vocab.colon] = True
+        self.min_remaining = self._min_remaining()
+        self.grammar = self._positional_automaton()
+        self.action_space = TokenActionSpace(self.grammar, sentence_length)
+        self.num_mask_rows = len(MASK_ROWS)
+
+    def _expand(self, tok: str) -> range | list[int]:
+        if tok == "NUM":
+            return range(self.vocab.map_size)
+        if tok == "NUM_OWN":
+            return range(MAX_OWN_UNITS)
+        if tok == "NUM_ENEMY":
+            return range(MAX_ENEMY_UNITS)
+        return [self.vocab[tok]]
+
+    def _min_remaining(self) -> np.ndarray:
+        """Fewest tokens from each grammar state to a complete sentence (Bellman-Ford over the rules)."""
+        B = len(STATE_NAMES)
+        best = np.full(B, 10**6, dtype=np.int64)
+        for s in ACCEPTING:
+            best[s] = 0
+        for _ in range(B):
+            for state, _tokens, nxt in RULES:
+                if state != REJECT:
+                    best[state] = min(best[state], 1 + best[nxt])
+        return best
+
+    def _positional_automaton(self) -> TokenGrammar:
+        L, B, V = self.length, len(STATE_NAMES), len(self.vocab)
+        S = (L + 1) * B
+        trans = np.zeros((S, V), dtype=np.int64)
+        allowed = np.zeros((S, V), dtype=bool)
+        rows = np.zeros(S, dtype=np.int64)
+        base = np.tile(np.arange(B), L + 1)
+        for p in range(L + 1):
+            for b in range(B):
+                s = p * B + b
+                nxt = self.base_next[b]
+                trans[s] = min(p + 1, L) * B + nxt
+                fits = self.min_remaining[nxt] <= L - p - 1
+                allowed[s] = self.base_allowed[b] & fits
+                if not allowed[s].any():  # unreachable states (and the last position): padding is always possible
+                    allowed[s, self.vocab.colon] = True
+                rows[s] = STATE_ROW[b]
+        return TokenGrammar(S, START, trans, allowed, rows, "token_mask", self.vocab.tokens, base)
+
+    # ------------------------------------------------------------------ masks
+    def token_mask(self, sim: Simulation) -> np.ndarray:
+        """``(K, V)`` uint8: which tokens the current state allows in each kind of slot."""
+        v = self.vocab
+        mask = np.zeros((len(MASK_ROWS), len(v)), dtype=np.uint8)
+        alive = [u.index for u in sim.own if u.alive]
+        detected = [int(i) for i in np.flatnonzero(sim.detected[: len(sim.enemies)])]
+        supports = [a for a in SUPPORT_NAMES if sim.support_uses.get(a, 0) > 0]
+        mask[ROW_COMMAND, v.colon] = 1
+        if alive:
+            mask[ROW_COMMAND, v["own_entity"]] = 1
+            mask[ROW_OWN, alive] = 1
+        if supports:
+            mask[ROW_COMMAND, v["drop"]] = 1
+            mask[ROW_SUPPORT, [v[a] for a in supports]] = 1
+        mask[ROW_VERB, [v["move"], *(v[w] for w in STANCE_VERBS)]] = 1
+        if detected:
+            mask[ROW_VERB, v["attack"]] = 1
+            mask[ROW_ENEMY, detected] = 1
+        mask[ROW_COORD, : v.map_size] = 1
+        mask[ROW_KEYWORD, :] = 1
+        return mask
+
+    def allowed_tokens(self, state: int, token_mask: np.ndarray) -> np.ndarray:
+        """The combined mask in automaton ``state``: grammar AND the state's ``token_mask`` row."""
+        return self.grammar.allowed[state] & token_mask[self.grammar.mask_rows[state]].astype(bool)
+
+    def is_valid(self, tokens: np.ndarray, token_mask: np.ndarray) -> bool:
+        """Whether every token of the sentence passes the combined mask."""
+        g = self.grammar
+        s = g.initial_state
+        for t in np.asarray(tokens, dtype=np.int64):
+            if not (0 <= t < len(self.vocab)) or not (g.allowed[s, t] and token_mask[g.mask_rows[s], t]):
+                return False
+            s = int(g.transitions[s, t])
+        return True
+
+    def sample(self, rng: np.random.Generator, token_mask: np.ndarray) -> np.ndarray:
+        """A uniformly random valid sentence: walk the automaton, drawing each token under the combined mask."""
+        g = self.grammar
+        out = np.empty(self.length, dtype=np.int64)
+        s = g.initial_state
+        for i in range(self.length):
+            choices = np.flatnonzero(self.allowed_tokens(s, token_mask))
+            t = int(choices[rng.integers(len(choices))])
+            out[i] = t
+            s = int(g.transitions[s, t])
+        return out
+
+    # ------------------------------------------------------------------ parsing
+    def parse(self, tokens: np.ndarray, token_mask: np.ndarray) -> tuple[list[Command], int]:
+        """Sentence → commands. Never raises: each command that breaks the grammar or the mask is skipped and counted.
+
+        :return: the valid commands in order, and the number of invalid ones
+        """
+        toks = np.asarray(tokens).reshape(-1)
+        commands: list[Command] = []
+        invalid = 0
+        segment: list[int] = []
+        for raw in [*toks.tolist(), self.vocab.colon]:
+            t = int(raw) if isinstance(raw, int | float) and float(raw).is_integer() else -1
+            if t == self.vocab.colon:
+                if segment:
+                    cmd = self._parse_command(segment, token_mask)
+                    if cmd is None:
+                        invalid += 1
+                    else:
+                        commands.append(cmd)
+                    segment = []
+                continue
+            segment.append(t)
+        return commands, invalid
+
+    def _parse_command(self, seg: list[int], token_mask: np.ndarray) -> Command | None:
+        v = self.vocab
+        state = START
+        for t in seg:
+            if not (0 <= t < len(v)):
+                return None
+            if not (self.base_allowed[state, t] and token_mask[STATE_ROW[state], t]) or state == REJECT:
+                return None
+            state = int(self.base_next[state, t])
+        if state not in (SIDE_OPT, END):
+            return None
+        words = [v.tokens[t] for t in seg]
+        if words[0] == "drop":
+            return DropCommand(words[1], int(words[3]), int(words[5]))
+        unit, verb = int(words[1]), words[2]
+        if verb == "move":
+            if words[3] == "x":
+                return UnitCommand(unit, "move", x=int(words[4]), y=int(words[6]))
+            return UnitCommand(unit, "move", side=words[3])
+        if verb == "attack":
+            return UnitCommand(unit, "attack", enemy=int(words[4]), side=words[5] if len(words) > 5 else None)
+        return UnitCommand(unit, verb)
+
+    # ------------------------------------------------------------------ text form
+    def to_text(self, tokens: np.ndarray, strip_padding: bool = True) -> str:
+        """Tokens → ``"own_entity 2 move x 10 y 40 <colon> ..."`` (trailing padding dropped by default)."""
+        words = []
+        for t in np.asarray(tokens).reshape(-1).tolist():
+            words.append(self.vocab.tokens[int(t)] if 0 <= int(t) < len(self.vocab) else f"<bad:{int(t)}>")
+        while strip_padding and words and words[-1] == COLON:
+            words.pop()
+        return " ".join(words)
+
+    def from_text(self, text: str) -> np.ndarray:
+        """Text → a padded token sentence of length L. Raises ``ValueError`` naming an unknown word or an overflow."""
+        words = text.split()
+        if len(words) > self.length:
+            raise ValueError(f"sentence has {len(words)} tokens, more than sentence_length={self.length}")
+        out = np.full(self.length, self.vocab.colon, dtype=np.int64)
+        for i, w in enumerate(words):
+            if w not in self.vocab.index:
+                raise ValueError(f"unknown token {w!r} at position {i}; numbers are 0..{self.vocab.map_size - 1}")
+            out[i] = self.vocab[w]
+        return out
+
+    def encode(self, commands: list[Command]) -> np.ndarray:
+        """Commands → a padded sentence (as many whole commands as fit; the rest are dropped)."""
+        out: list[str] = []
+        for cmd in commands:
+            words = command_words(cmd)
+            extra = len(words) + (1 if out else 0)
+            if len(out) + extra > self.length:
+                break
+            if out:
+                out.append(COLON)
+            out.extend(words)
+        return self.from_text(" ".join(out))
+
+
+def command_words(cmd: Command) -> list[str]:
+    """The words of one command."""
+    if isinstance(cmd, DropCommand):
+        return ["drop", cmd.asset, "x", str(cmd.x), "y", str(cmd.y)]
+    head = ["own_entity", str(cmd.unit)]
+    if cmd.verb == "move":
+        return [*head, "move", "x", str(cmd.x), "y", str(cmd.y)] if cmd.side is None else [*head, "move", cmd.side]
+    if cmd.verb == "attack":
+        return [*head, "attack", "enemy_entity", str(cmd.enemy), *([cmd.side] if cmd.side else [])]
+    return [*head, cmd.verb]

@@ -1,0 +1,9 @@
+"""Rule-based guides for ReLeGSim (paper §3.5, §3.8): cheap experts that answer a token sentence every step."""
+
+from rule_agents.base import RuleAgent
+from rule_agents.flanking import FlankingAttackAgent
+from rule_agents.move_to_position import MoveToPositionAgent
+from rule_agents.random_agent import RandomValidAgent
+from rule_agents.version import __version__
+
+__all__ = ["FlankingAttackAgent", "MoveToPositionAgent", "RandomValidAgent", "RuleAgent", "__version__"]

@@ -1,0 +1,73 @@
+"""The guide interface: a rule-based agent answers one valid token sentence per step."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from relegsim_env.core.sim import MOVE, Command, Simulation, Unit, UnitCommand
+from relegsim_env.language import Language
+
+
+class RuleAgent:
+    """A rule-based guide.
+
+    Guides have **privileged access**: they read the :class:`~relegsim_env.core.sim.Simulation` itself (true unit
+    states, the scenario's target area, the terrain's path costs), not the agent's observation. What they answer
+    must still be a sentence the observation's masks allow (for example they only attack detected enemies); the
+    env checks every sentence against the combined mask and refuses to forward one that breaks it.
+
+    Subclasses implement :meth:`commands`; state that a subclass keeps must be reset in :meth:`reset`.
+
+    :param language: the env's language (vocabulary, sentence length, encoder)
+    """
+
+    def __init__(self, language: Language) -> None:
+        self.language = language
+
+    def reset(self, sim: Simulation) -> None:
+        """Called at the start of every episode."""
+
+    def commands(self, sim: Simulation) -> list[Command]:
+        """The orders to give now, most important first (those that do not fit into one sentence wait)."""
+        raise NotImplementedError
+
+    def act(self, sim: Simulation) -> np.ndarray:
+        """The guide's sentence for the current state (int64, length L)."""
+        return self.language.encode(self.commands(sim))
+
+
+def area_slots(sim: Simulation, units: list[Unit]) -> dict[int, tuple[int, int]]:
+    """A distinct passable cell of the target area per unit, so units do not queue for the same cell.
+
+    Cells nearest to each unit are handed out greedily, nearest unit first; stable while units are alive.
+    """
+    x0, y0, x1, y1 = sim.scenario.target
+    cx, cy = sim.scenario.target_center
+    free = [
+        (x, y)
+        for y in range(y0, y1 + 1)
+        for x in range(x0, x1 + 1)
+        if sim.terrain.passable[y, x] and not any(e.alive and e.cell == (x, y) for e in sim.enemies)
+    ]
+    free.sort(key=lambda c: (c[0] - cx) ** 2 + (c[1] - cy) ** 2)
+    free = free[: max(len(units), 1) * 2]
+    slots: dict[int, tuple[int, int]] = {}
+    for u in sorted(units, key=lambda u: (u.x - cx) ** 2 + (u.y - cy) ** 2):
+        if not free:
+            slots[u.index] = (cx, cy)
+            continue
+        best = min(free, key=lambda c: (c[0] - u.x) ** 2 + (c[1] - u.y) ** 2)
+        free.remove(best)
+        slots[u.index] = best
+    return slots
+
+
+def move_orders(sim: Simulation, units: list[Unit]) -> list[Command]:
+    """``move`` commands that send each unit to its slot, only for units not already on their way."""
+    out: list[Command] = []
+    for idx, (x, y) in area_slots(sim, units).items():
+        u = sim.own[idx]
+        goal = sim.terrain.nearest_passable(x, y)
+        if u.cell != goal and not (u.order == MOVE and u.order_args == goal):
+            out.append(UnitCommand(idx, "move", x=x, y=y))
+    return out

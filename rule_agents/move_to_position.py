@@ -1,0 +1,19 @@
+"""The guide of levels 1-2: move every unit to the target area along the cheapest routes."""
+
+from __future__ import annotations
+
+from relegsim_env.core.sim import Command, Simulation
+from rule_agents.base import RuleAgent, move_orders
+
+
+class MoveToPositionAgent(RuleAgent):
+    """Sends each living unit to its own cell of the target area (paper §3.8: guide units to a position).
+
+    Each unit gets a distinct cell, so the force does not block itself in the area. Orders persist in the
+    simulation, so the guide only speaks when a unit's order must change; otherwise it answers an empty
+    (all ``<colon>``) sentence. Stateless. On levels with enemies it still answers valid sentences; it just
+    ignores the enemy, which is why it is a poor guide beyond level 2.
+    """
+
+    def commands(self, sim: Simulation) -> list[Command]:
+        return move_orders(sim, sim.alive_own())

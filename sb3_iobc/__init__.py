@@ -1,0 +1,1 @@
+"""IOBC for Stable-Baselines3."""
