@@ -4,7 +4,8 @@ This module is the ONE definition of the language. The env's parser, the observa
 policy's grammar automaton (through :class:`TokenGrammar`, read by duck typing) and the docs' grammar table
 (``docs/gen_tables.py``) are all derived from :data:`RULES`.
 
-Grammar (one command; commands are joined by ``<colon>``, the sentence is padded with ``<colon>`` to length L)::
+Grammar (one command; commands are joined by ``<colon>``, the sentence is padded with ``<colon>`` to length L;
+a ``<colon>`` where a command could begin ends the sentence, so everything after it is padding)::
 
     own_entity OWN move x NUM y NUM
     own_entity OWN move left|right
@@ -51,12 +52,12 @@ STANCE_VERBS = ("observe", "scan", "hide", "recharge")
 SIDES = ("left", "right")
 
 # Base grammar states.
-START, OWN, VERB, MOVE_ARG, X_VAL, Y_KW, Y_VAL, ENEMY_KW, ENEMY_VAL, SIDE_OPT, END, SUPPORT, DROP_X, REJECT = range(14)
+START, OWN, VERB, MOVE_ARG, X_VAL, Y_KW, Y_VAL, ENEMY_KW, ENEMY_VAL, SIDE_OPT, END, SUPPORT, DROP_X, DONE, REJECT = range(15)
 STATE_NAMES = (
     "START", "OWN", "VERB", "MOVE_ARG", "X_VAL", "Y_KW", "Y_VAL", "ENEMY_KW", "ENEMY_VAL", "SIDE_OPT", "END", "SUPPORT",
-    "DROP_X", "REJECT",
+    "DROP_X", "DONE", "REJECT",
 )  # fmt: skip
-ACCEPTING = (START, SIDE_OPT, END)
+ACCEPTING = (START, SIDE_OPT, END, DONE)
 
 # Rows of the observation's token_mask: one per kind of slot.
 MASK_ROWS = ("command", "own_index", "verb", "enemy_index", "support", "coordinate", "keyword")
@@ -64,14 +65,14 @@ ROW_COMMAND, ROW_OWN, ROW_VERB, ROW_ENEMY, ROW_SUPPORT, ROW_COORD, ROW_KEYWORD =
 STATE_ROW = {
     START: ROW_COMMAND, OWN: ROW_OWN, VERB: ROW_VERB, MOVE_ARG: ROW_KEYWORD, X_VAL: ROW_COORD, Y_KW: ROW_KEYWORD,
     Y_VAL: ROW_COORD, ENEMY_KW: ROW_KEYWORD, ENEMY_VAL: ROW_ENEMY, SIDE_OPT: ROW_KEYWORD, END: ROW_KEYWORD,
-    SUPPORT: ROW_SUPPORT, DROP_X: ROW_KEYWORD, REJECT: ROW_KEYWORD,
+    SUPPORT: ROW_SUPPORT, DROP_X: ROW_KEYWORD, DONE: ROW_KEYWORD, REJECT: ROW_KEYWORD,
 }  # fmt: skip
 
 # THE grammar: (state, tokens, next state). "NUM_OWN", "NUM_ENEMY", "NUM" stand for number tokens.
 RULES: tuple[tuple[int, tuple[str, ...], int], ...] = (
     (START, ("own_entity",), OWN),
     (START, ("drop",), SUPPORT),
-    (START, (COLON,), START),
+    (START, (COLON,), DONE),  # a <colon> where a command could begin ends the sentence: the rest is padding
     (OWN, ("NUM_OWN",), VERB),
     (VERB, ("move",), MOVE_ARG),
     (VERB, ("attack",), ENEMY_KW),
@@ -88,6 +89,7 @@ RULES: tuple[tuple[int, tuple[str, ...], int], ...] = (
     (END, (COLON,), START),
     (SUPPORT, SUPPORT_NAMES, DROP_X),
     (DROP_X, ("x",), X_VAL),
+    (DONE, (COLON,), DONE),
     (REJECT, (COLON,), REJECT),
 )
 

@@ -1,0 +1,297 @@
+"""Callbacks of IOBC: the β schedule (paper §3.7) and the level curriculum (paper §3.4, §3.8).
+
+Both keep their state ON THE MODEL (``model.iobc_beta*``, ``model.curriculum_state``), so ``model.save`` /
+``Model.load`` and rl-zoo's ``-i`` resume continue at the same β and level.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import TensorBoardOutputFormat
+
+SCHEDULES = ("linear", "constant", "exponential")
+SAMPLINGS = ("linear", "uniform", "highest")
+
+
+def beta_at(step: int, initial: float, final: float, decay_steps: int, schedule: str) -> float:
+    """β after ``step`` environment steps.
+
+    * ``linear``: from ``initial`` to ``final`` in a straight line over ``decay_steps``, then ``final``;
+    * ``exponential``: ``final + (initial - final) · (e^{-5f} - e^{-5}) / (1 - e^{-5})`` with ``f = step / decay_steps``,
+      a fast early decay that still reaches ``final`` exactly at ``decay_steps``;
+    * ``constant``: ``initial`` forever.
+    """
+    if schedule == "constant":
+        return initial
+    frac = min(max(step / decay_steps, 0.0), 1.0)
+    if schedule == "linear":
+        return initial + (final - initial) * frac
+    shape = (math.exp(-5.0 * frac) - math.exp(-5.0)) / (1.0 - math.exp(-5.0))
+    return final + (initial - final) * shape
+
+
+class BetaScheduleCallback(BaseCallback):
+    """Decays the IOBC weight ``model.iobc_beta`` before every ``train()`` (at the end of each rollout).
+
+    β is a function of ``model.num_timesteps``, which is saved with the model, so a reloaded model resumes with
+    the right β. The paper decays β = 2 linearly to 0 over 40 M steps.
+
+    :param decay_steps: environment steps (summed over envs) over which β reaches ``final_beta``
+    :param initial_beta: β at step 0; ``None`` uses the model's ``iobc_beta_initial`` (its constructor's ``iobc_beta``)
+    :param final_beta: β after ``decay_steps``
+    :param schedule: ``"linear"`` (default), ``"exponential"`` or ``"constant"``
+    :param verbose: verbosity
+    """
+
+    def __init__(
+        self,
+        decay_steps: int,
+        initial_beta: float | None = None,
+        final_beta: float = 0.0,
+        schedule: str = "linear",
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        if schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
+        if int(decay_steps) <= 0:
+            raise ValueError(f"decay_steps must be a positive number of environment steps, got {decay_steps!r}")
+        for name, value in (("initial_beta", initial_beta), ("final_beta", final_beta)):
+            if value is not None and (not math.isfinite(value) or value < 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        self.decay_steps = int(decay_steps)
+        self.initial_beta = initial_beta
+        self.final_beta = float(final_beta)
+        self.schedule = schedule
+
+    def _init_callback(self) -> None:
+        if not hasattr(self.model, "iobc_beta"):
+            raise TypeError(
+                f"BetaScheduleCallback needs a model with an iobc_beta attribute (IOBCRecurrentPPO), got {type(self.model).__name__}"
+            )
+
+    def current_beta(self) -> float:
+        initial = (
+            self.initial_beta
+            if self.initial_beta is not None
+            else float(getattr(self.model, "iobc_beta_initial", self.model.iobc_beta))
+        )  # type: ignore[attr-defined]
+        return beta_at(self.model.num_timesteps, initial, self.final_beta, self.decay_steps, self.schedule)
+
+    def _on_training_start(self) -> None:
+        self.model.iobc_beta = self.current_beta()  # type: ignore[attr-defined]
+
+    def _on_rollout_end(self) -> None:
+        self.model.iobc_beta = self.current_beta()  # type: ignore[attr-defined]
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def level_weights(
+    max_level: int, sampling: str, guided_levels: tuple[int, ...], guided_share: float | None, num_levels: int
+) -> np.ndarray:
+    """Sampling probabilities over levels ``1..num_levels`` given the highest unlocked level.
+
+    * ``linear`` (default): weight ∝ level index over the unlocked levels (higher levels more often, paper §3.8);
+    * ``uniform``: equal weights over the unlocked levels;
+    * ``highest``: only the highest unlocked level.
+
+    With ``guided_share`` set and both guided and unguided levels unlocked, the guided levels together get that
+    share of the probability (their weights keep their ratios).
+    """
+    w = np.zeros(num_levels)
+    unlocked = np.arange(1, max_level + 1)
+    if sampling == "linear":
+        w[unlocked - 1] = unlocked
+    elif sampling == "uniform":
+        w[unlocked - 1] = 1.0
+    else:
+        w[max_level - 1] = 1.0
+    if guided_share is not None:
+        guided = np.isin(np.arange(1, num_levels + 1), guided_levels) & (w > 0)
+        other = ~guided & (w > 0)
+        if guided.any() and other.any():
+            w[guided] *= guided_share / w[guided].sum()
+            w[other] *= (1.0 - guided_share) / w[other].sum()
+    return w / w.sum()
+
+
+class CurriculumCallback(BaseCallback):
+    """Unlocks the next level when the highest unlocked one reaches a win rate; sends the level distribution to the envs.
+
+    Reads every finished episode's ``info[level_key]`` (1-based level) and ``info[success_key]`` (win) from the
+    training env's step infos; any env that reports those two keys works. Episodes of an ``EvalCallback``'s env are
+    never seen, so evaluation cannot promote. The distribution goes to every env with
+    ``env_method("set_level_distribution", probs)`` (which reaches through VecEnv wrappers and subprocesses).
+
+    State (``model.curriculum_state``): the highest unlocked level, the per-level windows of recent wins, episode
+    counts and the env step at which each level was reached. On a resumed ``learn()`` the distribution is re-applied
+    and, if every env is at a fresh episode start, the envs are reset again so even the first episodes sample from it.
+
+    TensorBoard (``curriculum/``): ``max_level``, ``win_rate/level_K``, ``performance_index`` (mean win rate over ALL
+    levels, locked or unplayed levels counting 0: the paper's aggregated win rate), ``level_reached_at/level_K`` and a
+    text summary at the end of training.
+
+    :param num_levels: number of levels
+    :param initial_levels: levels unlocked at the start (the paper: 3 of 12)
+    :param promotion_threshold: win rate of the highest unlocked level that unlocks the next one (the paper: 0.7)
+    :param window: episodes per level in the win-rate window
+    :param min_episodes: episodes of the highest level needed in its window before it can promote
+    :param sampling: ``"linear"``, ``"uniform"`` or ``"highest"`` (see :func:`level_weights`)
+    :param guided_levels: the levels that have a guide (for ``guided_share``)
+    :param guided_share: if set, the probability mass of the guided levels once unguided ones are unlocked
+    :param level_key: info key of the episode's level
+    :param success_key: info key of the episode's outcome
+    :param verbose: 1 prints promotions
+    """
+
+    def __init__(
+        self,
+        num_levels: int = 12,
+        initial_levels: int = 3,
+        promotion_threshold: float = 0.7,
+        window: int = 100,
+        min_episodes: int = 20,
+        sampling: str = "linear",
+        guided_levels: tuple[int, ...] | list[int] = (1, 2, 3),
+        guided_share: float | None = None,
+        level_key: str = "level",
+        success_key: str = "is_success",
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        if not 1 <= initial_levels <= num_levels:
+            raise ValueError(f"initial_levels must be in 1..num_levels={num_levels}, got {initial_levels}")
+        if not 0.0 < promotion_threshold <= 1.0:
+            raise ValueError(f"promotion_threshold must be in (0, 1], got {promotion_threshold}")
+        if window < 1 or not 1 <= min_episodes <= window:
+            raise ValueError(
+                f"need window >= 1 and 1 <= min_episodes <= window, got window={window}, min_episodes={min_episodes}"
+            )
+        if sampling not in SAMPLINGS:
+            raise ValueError(f"sampling must be one of {SAMPLINGS}, got {sampling!r}")
+        if guided_share is not None and not 0.0 <= guided_share <= 1.0:
+            raise ValueError(f"guided_share must be in [0, 1], got {guided_share}")
+        self.num_levels = num_levels
+        self.initial_levels = initial_levels
+        self.promotion_threshold = promotion_threshold
+        self.window = window
+        self.min_episodes = min_episodes
+        self.sampling = sampling
+        self.guided_levels = tuple(int(k) for k in guided_levels)
+        self.guided_share = guided_share
+        self.level_key = level_key
+        self.success_key = success_key
+        self.windows: dict[int, deque[float]] = {}
+
+    # ------------------------------------------------------------------ state on the model
+    @property
+    def state(self) -> dict[str, Any]:
+        return self.model.curriculum_state  # type: ignore[attr-defined]
+
+    @property
+    def max_level(self) -> int:
+        return int(self.state["max_level"])
+
+    def _init_callback(self) -> None:
+        state = getattr(self.model, "curriculum_state", None)
+        if not state:
+            state = {
+                "max_level": self.initial_levels,
+                "windows": {},
+                "episodes": {},
+                "reached_at": {str(k): 0 for k in range(1, self.initial_levels + 1)},
+            }
+            self.model.curriculum_state = state  # type: ignore[attr-defined]
+        self.windows = {int(k): deque(v, maxlen=self.window) for k, v in state["windows"].items()}
+
+    def probabilities(self) -> np.ndarray:
+        return level_weights(self.max_level, self.sampling, self.guided_levels, self.guided_share, self.num_levels)
+
+    def _apply(self) -> None:
+        self.training_env.env_method("set_level_distribution", self.probabilities())
+
+    def _on_training_start(self) -> None:
+        self._apply()
+        model: Any = self.model
+        # learn() reset the envs before callbacks started; when that reset is all the envs have done, redo it so
+        # the first episodes already follow the (possibly resumed) distribution.
+        if model._last_episode_starts is not None and np.all(model._last_episode_starts):
+            model._last_obs = self.training_env.reset()
+            refresh = getattr(model, "_refresh_guides_after_reset", None)
+            if refresh is not None:
+                refresh()
+        self._log()
+
+    # ------------------------------------------------------------------ counting and promotion
+    def _on_step(self) -> bool:
+        infos = self.locals.get("infos", [])
+        dones = self.locals.get("dones", np.zeros(len(infos), dtype=bool))
+        for done, info in zip(dones, infos, strict=False):
+            if done and self.level_key in info and self.success_key in info:
+                self.record(int(info[self.level_key]), bool(info[self.success_key]))
+        return True
+
+    def record(self, level: int, won: bool) -> None:
+        """Count one finished episode, and promote if the highest unlocked level has reached the threshold."""
+        if not 1 <= level <= self.num_levels:
+            return
+        win_window = self.windows.setdefault(level, deque(maxlen=self.window))
+        win_window.append(float(won))
+        self.state["windows"][str(level)] = list(win_window)
+        self.state["episodes"][str(level)] = int(self.state["episodes"].get(str(level), 0)) + 1
+        top = self.max_level
+        top_window = self.windows.get(top)
+        if (
+            level == top
+            and top < self.num_levels
+            and top_window is not None
+            and len(top_window) >= self.min_episodes
+            and float(np.mean(top_window)) >= self.promotion_threshold
+        ):
+            self.state["max_level"] = top + 1
+            self.state["reached_at"][str(top + 1)] = int(self.num_timesteps)
+            top_window.clear()  # stale wins must not promote twice
+            self.state["windows"][str(top)] = []
+            if self.verbose:
+                print(
+                    f"Curriculum: level {top} won {self.promotion_threshold:.0%}+, unlocking level {top + 1} at {self.num_timesteps} steps"
+                )
+            self._apply()
+
+    def win_rates(self) -> dict[int, float]:
+        return {k: float(np.mean(w)) for k, w in self.windows.items() if len(w)}
+
+    def performance_index(self) -> float:
+        """Mean win rate over all levels; locked or unplayed levels count 0."""
+        rates = self.win_rates()
+        return float(sum(rates.get(k, 0.0) for k in range(1, self.num_levels + 1)) / self.num_levels)
+
+    def _log(self) -> None:
+        self.logger.record("curriculum/max_level", self.max_level)
+        for level, rate in sorted(self.win_rates().items()):
+            self.logger.record(f"curriculum/win_rate/level_{level}", rate)
+        self.logger.record("curriculum/performance_index", self.performance_index())
+        for level, step in sorted(self.state["reached_at"].items(), key=lambda kv: int(kv[0])):
+            self.logger.record(f"curriculum/level_reached_at/level_{level}", int(step))
+
+    def _on_rollout_end(self) -> None:
+        self._log()
+
+    def _on_training_end(self) -> None:
+        self._log()
+        rates = self.win_rates()
+        lines = ["| level | win rate | episodes | reached at (env steps) |", "|---:|---:|---:|---:|"]
+        for k in range(1, self.max_level + 1):
+            reached = self.state["reached_at"].get(str(k), "")
+            lines.append(f"| {k} | {rates.get(k, 0.0):.2f} | {self.state['episodes'].get(str(k), 0)} | {reached} |")
+        for fmt in self.logger.output_formats:
+            if isinstance(fmt, TensorBoardOutputFormat):
+                fmt.writer.add_text("curriculum/summary", "\n".join(lines), self.num_timesteps)
+                fmt.writer.flush()

@@ -1,0 +1,212 @@
+"""Recurrent rollout buffers that also hold the guide's action of every step, and keep images as uint8.
+
+Differences from sb3-contrib's ``RecurrentRolloutBuffer`` / ``RecurrentDictRolloutBuffer``:
+
+* each step stores ``guide_actions`` (the guide's action for the observation of that step) and ``has_guide``;
+  minibatches return them padded and masked exactly like the actions;
+* observations are stored in their space's dtype (uint8 images stay uint8: 1/4 of the float32 memory);
+* sequences are padded with one vectorized gather instead of a Python loop over sequences.
+
+The sequence layout is the parent's (split at episode starts, env changes and the random split point), so
+the LSTM initial states and masks are identical; only the storage and the gather differ.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Generator
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer, RecurrentRolloutBuffer
+from sb3_contrib.common.recurrent.type_aliases import RNNStates
+from stable_baselines3.common.type_aliases import TensorDict
+from stable_baselines3.common.vec_env import VecNormalize
+
+_LSTM_TENSORS = ("hidden_states_pi", "cell_states_pi", "hidden_states_vf", "cell_states_vf")
+_FLAT_TENSORS = ("actions", "values", "log_probs", "advantages", "returns", "episode_starts", "guide_actions", "has_guide")
+
+
+class IOBCRecurrentRolloutBufferSamples(NamedTuple):
+    """A padded recurrent minibatch; ``guide_actions``/``has_guide`` are aligned with ``actions``/``mask``."""
+
+    observations: th.Tensor | TensorDict
+    actions: th.Tensor
+    old_values: th.Tensor
+    old_log_prob: th.Tensor
+    advantages: th.Tensor
+    returns: th.Tensor
+    lstm_states: RNNStates
+    episode_starts: th.Tensor
+    mask: th.Tensor
+    guide_actions: th.Tensor
+    has_guide: th.Tensor
+
+
+def sequence_index(episode_starts: np.ndarray, env_change: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Split a minibatch into sequences like sb3-contrib's ``create_sequencers``, as one gather index.
+
+    :return: ``seq_starts`` (n_seq,), ``index`` (n_seq, max_len) into the minibatch, ``valid`` (n_seq, max_len)
+    """
+    seq_start = np.logical_or(episode_starts, env_change).flatten()
+    seq_start[0] = True
+    starts = np.flatnonzero(seq_start)
+    ends = np.append(starts[1:], len(seq_start))
+    lengths = ends - starts
+    offsets = np.arange(lengths.max())
+    valid = offsets[None, :] < lengths[:, None]
+    index = np.where(valid, starts[:, None] + offsets[None, :], 0)
+    return starts, index, valid
+
+
+class _IOBCBufferMixin:
+    """Guide storage, native-dtype observations and vectorized padding, shared by the flat and Dict buffers."""
+
+    buffer_size: int
+    n_envs: int
+    action_dim: int
+    device: th.device
+    observation_space: spaces.Space
+    observations: Any
+    generator_ready: bool
+    pos: int
+    full: bool
+
+    def _obs_dtype(self, space: spaces.Space) -> np.dtype:
+        if isinstance(space, spaces.Box | spaces.MultiBinary) and np.dtype(space.dtype) == np.uint8:  # type: ignore[arg-type]
+            return np.dtype(np.uint8)
+        return np.dtype(np.float32)
+
+    def _reset_guides(self) -> None:
+        self.guide_actions = np.zeros((self.buffer_size, self.n_envs, self.action_dim), dtype=np.float32)
+        self.has_guide = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
+        self._staged: tuple[np.ndarray, np.ndarray] | None = None
+
+    def stage_guide(self, guide_actions: np.ndarray, has_guide: np.ndarray) -> None:
+        """The guide of the observation that the next :meth:`add` stores (set by the algorithm each step)."""
+        self._staged = (guide_actions, has_guide)
+
+    def _store_guide(self) -> None:
+        if self._staged is None:
+            raise RuntimeError(
+                "IOBC rollout buffer: add() without a staged guide action. The algorithm stages the guide of each "
+                "observation in _update_info_buffer(); if this fires, the parent's collect_rollouts changed its order."
+            )
+        guide, flag = self._staged
+        self.guide_actions[self.pos] = guide.reshape(self.n_envs, self.action_dim)
+        self.has_guide[self.pos] = flag
+        self._staged = None
+
+    def _prepare(self) -> None:
+        """Swap to (env, step) order once, like the parent's ``get``."""
+        if self.generator_ready:
+            return
+        for name in _LSTM_TENSORS:
+            self.__dict__[name] = self.__dict__[name].swapaxes(1, 2)
+        if isinstance(self.observations, dict):
+            for key, obs in self.observations.items():
+                self.observations[key] = self.swap_and_flatten(obs)  # type: ignore[attr-defined]
+        else:
+            self.observations = self.swap_and_flatten(self.observations)  # type: ignore[attr-defined]
+        for name in (*_LSTM_TENSORS, *_FLAT_TENSORS):
+            self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])  # type: ignore[attr-defined]
+        self.generator_ready = True
+
+    def get(self, batch_size: int | None = None) -> Generator[IOBCRecurrentRolloutBufferSamples, None, None]:
+        assert self.full, "Rollout buffer must be full before sampling from it"
+        self._prepare()
+        total = self.buffer_size * self.n_envs
+        if batch_size is None:
+            batch_size = total
+        # The parent's shuffling: keep sequence order, rotate by a random split point.
+        split_index = np.random.randint(total)
+        indices = np.concatenate((np.arange(split_index, total), np.arange(split_index)))
+        env_change = np.zeros((self.buffer_size, self.n_envs))
+        env_change[0, :] = 1.0
+        env_change = self.swap_and_flatten(env_change)  # type: ignore[attr-defined]
+        for start in range(0, total, batch_size):
+            yield self._get_samples(indices[start : start + batch_size], env_change)
+
+    def _get_samples(  # type: ignore[override]
+        self, batch_inds: np.ndarray, env_change: np.ndarray, env: VecNormalize | None = None
+    ) -> IOBCRecurrentRolloutBufferSamples:
+        starts, index, valid = sequence_index(self.__dict__["episode_starts"][batch_inds], env_change[batch_inds])
+        rows = batch_inds[index]  # (n_seq, max_len) rows of the flattened buffer
+        flat_rows = rows.reshape(-1)
+        pad = ~valid.reshape(-1)
+
+        def gather(array: np.ndarray) -> th.Tensor:
+            out = array[flat_rows]
+            if pad.any():
+                out = out.copy()
+                out[pad] = 0
+            return th.as_tensor(out, device=self.device)
+
+        def lstm(name: str) -> th.Tensor:
+            # (batch, n_layers, dim) at sequence starts -> (n_layers, n_seq, dim)
+            return th.as_tensor(self.__dict__[name][batch_inds[starts]].swapaxes(0, 1), device=self.device).contiguous()
+
+        if isinstance(self.observations, dict):
+            observations: th.Tensor | TensorDict = {k: gather(v) for k, v in self.observations.items()}
+        else:
+            observations = gather(self.observations)
+        d = self.__dict__
+        return IOBCRecurrentRolloutBufferSamples(
+            observations=observations,
+            actions=gather(d["actions"]),
+            old_values=gather(d["values"]).flatten(),
+            old_log_prob=gather(d["log_probs"]).flatten(),
+            advantages=gather(d["advantages"]).flatten(),
+            returns=gather(d["returns"]).flatten(),
+            lstm_states=RNNStates(
+                (lstm("hidden_states_pi"), lstm("cell_states_pi")), (lstm("hidden_states_vf"), lstm("cell_states_vf"))
+            ),
+            episode_starts=gather(d["episode_starts"]).flatten(),
+            mask=th.as_tensor(valid.reshape(-1).astype(np.float32), device=self.device),
+            guide_actions=gather(d["guide_actions"]),
+            has_guide=gather(d["has_guide"]).flatten(),
+        )
+
+    def guide_statistics(self) -> dict[str, float]:
+        """Share of guided steps and how often the agent's own action equalled the guide's (before flattening)."""
+        d = self.__dict__
+        guided = d["has_guide"].reshape(-1) > 0
+        if not guided.any():
+            return {"guided_fraction": 0.0, "guide_agreement": float("nan")}
+        acts = d["actions"].reshape(len(guided), -1)[guided]
+        guide = d["guide_actions"].reshape(len(guided), -1)[guided]
+        agree = np.all(np.isclose(acts, guide, atol=1e-6), axis=1)
+        return {"guided_fraction": float(guided.mean()), "guide_agreement": float(agree.mean())}
+
+
+class IOBCRecurrentRolloutBuffer(_IOBCBufferMixin, RecurrentRolloutBuffer):
+    """:class:`~sb3_contrib.common.recurrent.buffers.RecurrentRolloutBuffer` with guide actions (see module doc)."""
+
+    def reset(self) -> None:
+        super().reset()
+        self.observations = np.zeros(
+            (self.buffer_size, self.n_envs, *self.obs_shape), dtype=self._obs_dtype(self.observation_space)
+        )
+        self._reset_guides()
+
+    def add(self, *args: Any, **kwargs: Any) -> None:
+        self._store_guide()
+        super().add(*args, **kwargs)
+
+
+class IOBCRecurrentDictRolloutBuffer(_IOBCBufferMixin, RecurrentDictRolloutBuffer):
+    """:class:`~sb3_contrib.common.recurrent.buffers.RecurrentDictRolloutBuffer` with guide actions."""
+
+    def reset(self) -> None:
+        super().reset()
+        assert isinstance(self.observation_space, spaces.Dict)
+        for key, space in self.observation_space.spaces.items():
+            self.observations[key] = np.zeros(
+                (self.buffer_size, self.n_envs, *self.obs_shape[key]), dtype=self._obs_dtype(space)
+            )
+        self._reset_guides()
+
+    def add(self, *args: Any, **kwargs: Any) -> None:
+        self._store_guide()
+        super().add(*args, **kwargs)

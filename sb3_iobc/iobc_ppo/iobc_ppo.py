@@ -1,0 +1,307 @@
+"""IOBCRecurrentPPO: RecurrentPPO regularized towards a guide's actions (Interleaved Online Behavior Cloning).
+
+Paper: "Curriculum Interleaved Online Behavior Cloning for Complex Reinforcement Learning Applications", §3.5-3.7:
+
+    J(θ) = J_PPO(θ) + β · E_{s∼ρ_πRL, a∼π_guide}[log π_RL(a|s)]
+
+The guide's action for each observation arrives in ``info[guide_key]`` (from ``reset`` for the first observation
+of an episode, from ``step`` for the next one). The loss lives in :meth:`IOBCRecurrentPPO._minibatch_loss`.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.utils import explained_variance
+
+from sb3_iobc.common.buffers import (
+    IOBCRecurrentDictRolloutBuffer,
+    IOBCRecurrentRolloutBuffer,
+    IOBCRecurrentRolloutBufferSamples,
+)
+from sb3_iobc.common.tokens import IMPOSSIBLE_LOG_PROB
+from sb3_iobc.iobc_ppo.policies import AutoregressiveLstmPolicy, CnnLstmPolicy, MlpLstmPolicy, MultiInputLstmPolicy
+
+SelfIOBCRecurrentPPO = TypeVar("SelfIOBCRecurrentPPO", bound="IOBCRecurrentPPO")
+
+
+class IOBCRecurrentPPO(RecurrentPPO):
+    """Recurrent PPO with the online behavior-cloning regularizer of IOBC.
+
+    Paper: Curriculum Interleaved Online Behavior Cloning for Complex Reinforcement Learning Applications
+    (the IOBC objective, §3.6). Every argument of :class:`sb3_contrib.RecurrentPPO` is accepted unchanged; in
+    addition:
+
+    :param iobc_beta: initial weight β of the behavior-cloning term (the paper's default is 2). A
+        :class:`~sb3_iobc.callbacks.BetaScheduleCallback` decays it; without one it stays constant.
+        ``iobc_beta=0`` trains exactly like RecurrentPPO (and never evaluates the guide's log-probability).
+    :param guide_key: the info key that carries the guide's action for the observation returned with it
+
+    Policies passed by name (``"MlpLstmPolicy"``, ``"CnnLstmPolicy"``, ``"MultiInputLstmPolicy"``,
+    ``"AutoregressiveLstmPolicy"``) are sb3-contrib's with the exact fused-LSTM training path and one-pass
+    guide evaluation (:mod:`sb3_iobc.common.recurrent`). A policy class without ``evaluate_actions_with_guide``
+    also works, at the cost of a second forward pass for the guide term.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpLstmPolicy": MlpLstmPolicy,
+        "CnnLstmPolicy": CnnLstmPolicy,
+        "MultiInputLstmPolicy": MultiInputLstmPolicy,
+        "AutoregressiveLstmPolicy": AutoregressiveLstmPolicy,
+    }
+
+    def __init__(self, *args: Any, iobc_beta: float = 2.0, guide_key: str = "guide_action", **kwargs: Any) -> None:
+        if not np.isfinite(iobc_beta) or iobc_beta < 0:
+            raise ValueError(f"iobc_beta must be a finite number >= 0, got {iobc_beta!r}")
+        self.iobc_beta = float(iobc_beta)
+        self.iobc_beta_initial = float(iobc_beta)
+        self.guide_key = guide_key
+        self._last_guide: tuple[np.ndarray, np.ndarray] | None = None
+        self._invalid_guides = 0
+        super().__init__(*args, **kwargs)
+
+    # ------------------------------------------------------------------ setup
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        buffer_cls = (
+            IOBCRecurrentDictRolloutBuffer if isinstance(self.observation_space, spaces.Dict) else IOBCRecurrentRolloutBuffer
+        )
+        self.rollout_buffer = buffer_cls(
+            self.n_steps,
+            self.observation_space,
+            self.action_space,
+            self.rollout_buffer.hidden_state_shape,  # type: ignore[attr-defined]
+            self.device,
+            gamma=self.gamma,
+            gae_lambda=self.gae_lambda,
+            n_envs=self.n_envs,
+        )
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        resets = reset_num_timesteps or self._last_obs is None
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if resets or self._last_guide is None:
+            self._refresh_guides_after_reset()
+        return result
+
+    def _refresh_guides_after_reset(self) -> None:
+        """Read the guides of the observations that the last ``env.reset()`` returned (its base VecEnv's reset infos)."""
+        assert self.env is not None
+        self._last_guide = self._guides_from_infos(self.env.unwrapped.reset_infos, np.ones(self.env.num_envs, dtype=bool))
+
+    # ------------------------------------------------------------------ the guide channel
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
+        """Called once per step right after ``env.step`` and before ``rollout_buffer.add``: stage the guide of the
+        observation about to be stored, then read the guide of the new observation from this step's infos."""
+        super()._update_info_buffer(infos, dones)
+        if dones is None or self._last_guide is None:
+            return
+        self.rollout_buffer.stage_guide(*self._last_guide)  # type: ignore[attr-defined]
+        self._last_guide = self._guides_from_infos(infos, dones)
+
+    def _guides_from_infos(self, infos: Any, dones: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Guide actions for the observations the VecEnv just returned.
+
+        After an auto-reset the observation is the new episode's first one, so its guide is in the reset info
+        of the BASE VecEnv (wrappers such as VecMonitor/VecNormalize keep stale ``reset_infos`` of their own).
+        """
+        assert self.env is not None
+        n = self.env.num_envs
+        action_dim = self.rollout_buffer.action_dim  # type: ignore[attr-defined]
+        guides = np.zeros((n, action_dim), dtype=np.float32)
+        flags = np.zeros(n, dtype=np.float32)
+        reset_infos = self.env.unwrapped.reset_infos
+        for i in range(n):
+            info = reset_infos[i] if dones[i] else infos[i]
+            raw = info.get(self.guide_key) if isinstance(info, dict) else None
+            if raw is None:
+                continue
+            action = self._check_guide(raw)
+            if action is None:
+                self._invalid_guides += 1
+                continue
+            guides[i] = action
+            flags[i] = 1.0
+        return guides, flags
+
+    def _check_guide(self, raw: Any) -> np.ndarray | None:
+        """The guide action as a flat float array of the action space, or ``None`` when it does not belong to it."""
+        space = self.action_space
+        try:
+            arr = np.asarray(raw, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            return None
+        if not np.all(np.isfinite(arr)):
+            return None
+        if isinstance(space, spaces.Discrete | spaces.MultiDiscrete | spaces.MultiBinary):
+            if not np.all(arr == np.round(arr)):
+                return None
+            shaped = arr.astype(np.int64).reshape(space.shape) if arr.size == int(np.prod(space.shape or (1,))) else None
+            if shaped is None or not space.contains(shaped.item() if isinstance(space, spaces.Discrete) else shaped):
+                return None
+        elif isinstance(space, spaces.Box) and arr.size != int(np.prod(space.shape)):
+            return None
+        return arr.astype(np.float32)
+
+    # ------------------------------------------------------------------ the loss
+    def _minibatch_loss(
+        self,
+        data: IOBCRecurrentRolloutBufferSamples,
+        clip_range: float,
+        clip_range_vf: float | None,
+        logs: dict[str, list[float]],
+    ) -> tuple[th.Tensor, float]:
+        """RecurrentPPO's loss on one padded minibatch, minus β · mean log π(a_guide|s) over guided steps."""
+        actions, guide_actions = data.actions, data.guide_actions
+        if isinstance(self.action_space, spaces.Discrete):
+            actions, guide_actions = actions.long().flatten(), guide_actions.long().flatten()
+        mask = data.mask > 1e-8
+        guided = (data.has_guide > 0) & mask
+        beta = float(self.iobc_beta)
+        with_guide = beta > 0 and bool(guided.any())  # at β = 0 the guide's log-probability is never computed
+        values, log_prob, entropy, guide_log_prob = self._evaluate(data, actions, guide_actions if with_guide else None)
+        values = values.flatten()
+
+        # --- PPO, exactly as sb3-contrib's RecurrentPPO.train ---
+        advantages = data.advantages
+        if self.normalize_advantage:
+            advantages = (advantages - advantages[mask].mean()) / (advantages[mask].std() + 1e-8)
+        ratio = th.exp(log_prob - data.old_log_prob)
+        policy_loss_1 = advantages * ratio
+        policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
+        policy_loss = -th.mean(th.min(policy_loss_1, policy_loss_2)[mask])
+        if clip_range_vf is None:
+            values_pred = values
+        else:
+            values_pred = data.old_values + th.clamp(values - data.old_values, -clip_range_vf, clip_range_vf)
+        value_loss = th.mean(((data.returns - values_pred) ** 2)[mask])
+        entropy_loss = -th.mean(-log_prob[mask]) if entropy is None else -th.mean(entropy[mask])
+        loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+
+        # --- IOBC: J = J_PPO + β·E[log π(a_guide|s)], over guided, non-padded steps whose guide the masks allow ---
+        if guide_log_prob is not None:
+            usable = guided & (guide_log_prob > IMPOSSIBLE_LOG_PROB)
+            if usable.any():
+                bc_loss = -guide_log_prob[usable].mean()
+                loss = loss + beta * bc_loss
+                logs["bc_loss"].append(bc_loss.item())
+            logs["impossible_guides"].append(float((guided & ~usable).sum().item()))
+
+        with th.no_grad():
+            log_ratio = log_prob - data.old_log_prob
+            approx_kl_div = th.mean(((th.exp(log_ratio) - 1) - log_ratio)[mask]).cpu().numpy()
+        logs["pg_loss"].append(policy_loss.item())
+        logs["clip_fraction"].append(th.mean((th.abs(ratio - 1) > clip_range).float()[mask]).item())
+        logs["value_loss"].append(value_loss.item())
+        logs["entropy_loss"].append(entropy_loss.item())
+        return loss, float(approx_kl_div)
+
+    def _evaluate(
+        self, data: IOBCRecurrentRolloutBufferSamples, actions: th.Tensor, guide_actions: th.Tensor | None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor | None]:
+        evaluate = getattr(self.policy, "evaluate_actions_with_guide", None)
+        if evaluate is not None:
+            return evaluate(data.observations, actions, data.lstm_states, data.episode_starts, guide_actions)
+        values, log_prob, entropy = self.policy.evaluate_actions(
+            data.observations, actions, data.lstm_states, data.episode_starts
+        )
+        guide_log_prob = None
+        if guide_actions is not None:
+            _, guide_log_prob, _ = self.policy.evaluate_actions(
+                data.observations, guide_actions, data.lstm_states, data.episode_starts
+            )
+        return values, log_prob, entropy, guide_log_prob
+
+    def train(self) -> None:
+        """RecurrentPPO's update loop; the per-minibatch loss is :meth:`_minibatch_loss`."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
+        clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
+        guide_stats = self.rollout_buffer.guide_statistics()  # type: ignore[attr-defined]
+        logs: dict[str, list[float]] = defaultdict(list)
+        approx_kl_divs: list[float] = []
+        continue_training = True
+        loss = th.zeros(())
+        impossible = 0.0
+        for epoch in range(self.n_epochs):
+            approx_kl_divs = []
+            for rollout_data in self.rollout_buffer.get(self.batch_size):
+                loss, approx_kl_div = self._minibatch_loss(rollout_data, clip_range, clip_range_vf, logs)  # type: ignore[arg-type]
+                approx_kl_divs.append(approx_kl_div)
+                if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:
+                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
+                    break
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+            if epoch == 0:  # each rollout's impossible guide actions, counted once rather than once per epoch
+                impossible = sum(logs["impossible_guides"])
+            self._n_updates += 1
+            if not continue_training:
+                break
+
+        explained_var = explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten())
+        self.logger.record("train/entropy_loss", np.mean(logs["entropy_loss"]))
+        self.logger.record("train/policy_gradient_loss", np.mean(logs["pg_loss"]))
+        self.logger.record("train/value_loss", np.mean(logs["value_loss"]))
+        self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
+        self.logger.record("train/clip_fraction", np.mean(logs["clip_fraction"]))
+        self.logger.record("train/loss", loss.item())
+        self.logger.record("train/explained_variance", explained_var)
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/clip_range", clip_range)
+        if clip_range_vf is not None:
+            self.logger.record("train/clip_range_vf", clip_range_vf)
+        self._record_iobc(logs, guide_stats, impossible)
+
+    def _record_iobc(self, logs: dict[str, list[float]], guide_stats: dict[str, float], impossible: float) -> None:
+        """TensorBoard scalars under ``iobc/`` (names documented in docs/tensorboard.md)."""
+        self.logger.record("iobc/beta", self.iobc_beta)
+        self.logger.record("iobc/guided_fraction", guide_stats["guided_fraction"])
+        if np.isfinite(guide_stats["guide_agreement"]):
+            self.logger.record("iobc/guide_agreement", guide_stats["guide_agreement"])
+        if logs["bc_loss"]:
+            self.logger.record("iobc/bc_loss", float(np.mean(logs["bc_loss"])))
+            self.logger.record("iobc/guide_log_prob", -float(np.mean(logs["bc_loss"])))
+        self.logger.record("iobc/invalid_guide_actions", self._invalid_guides + impossible)
+        self._invalid_guides = 0
+
+    def learn(
+        self: SelfIOBCRecurrentPPO,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "IOBCRecurrentPPO",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfIOBCRecurrentPPO:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_last_guide", "_invalid_guides"]
