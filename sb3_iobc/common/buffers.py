@@ -1,11 +1,12 @@
-"""Recurrent rollout buffers that also hold the guide's action of every step, and keep images as uint8.
+"""Recurrent rollout buffers that also hold the guide's action of every step.
 
 Differences from sb3-contrib's ``RecurrentRolloutBuffer`` / ``RecurrentDictRolloutBuffer``:
 
 * each step stores ``guide_actions`` (the guide's action for the observation of that step) and ``has_guide``;
   minibatches return them padded and masked exactly like the actions;
-* observations are stored in their space's dtype (uint8 images stay uint8: 1/4 of the float32 memory);
-* sequences are padded with one vectorized gather instead of a Python loop over sequences.
+* sequences are padded with one vectorized gather instead of a Python loop over sequences;
+* observations keep their space's dtype (as SB3 >= 2.x does): uint8 images stay uint8 until the policy
+  normalizes them, minibatch by minibatch.
 
 The sequence layout is the parent's (split at episode starts, env changes and the random split point), so
 the LSTM initial states and masks are identical; only the storage and the gather differ.
@@ -61,7 +62,7 @@ def sequence_index(episode_starts: np.ndarray, env_change: np.ndarray) -> tuple[
 
 
 class _IOBCBufferMixin:
-    """Guide storage, native-dtype observations and vectorized padding, shared by the flat and Dict buffers."""
+    """Guide storage and vectorized padding, shared by the flat and Dict buffers."""
 
     buffer_size: int
     n_envs: int
@@ -72,11 +73,6 @@ class _IOBCBufferMixin:
     generator_ready: bool
     pos: int
     full: bool
-
-    def _obs_dtype(self, space: spaces.Space) -> np.dtype:
-        if isinstance(space, spaces.Box | spaces.MultiBinary) and np.dtype(space.dtype) == np.uint8:  # type: ignore[arg-type]
-            return np.dtype(np.uint8)
-        return np.dtype(np.float32)
 
     def _reset_guides(self) -> None:
         self.guide_actions = np.zeros((self.buffer_size, self.n_envs, self.action_dim), dtype=np.float32)
@@ -185,9 +181,6 @@ class IOBCRecurrentRolloutBuffer(_IOBCBufferMixin, RecurrentRolloutBuffer):
 
     def reset(self) -> None:
         super().reset()
-        self.observations = np.zeros(
-            (self.buffer_size, self.n_envs, *self.obs_shape), dtype=self._obs_dtype(self.observation_space)
-        )
         self._reset_guides()
 
     def add(self, *args: Any, **kwargs: Any) -> None:
@@ -200,11 +193,6 @@ class IOBCRecurrentDictRolloutBuffer(_IOBCBufferMixin, RecurrentDictRolloutBuffe
 
     def reset(self) -> None:
         super().reset()
-        assert isinstance(self.observation_space, spaces.Dict)
-        for key, space in self.observation_space.spaces.items():
-            self.observations[key] = np.zeros(
-                (self.buffer_size, self.n_envs, *self.obs_shape[key]), dtype=self._obs_dtype(space)
-            )
         self._reset_guides()
 
     def add(self, *args: Any, **kwargs: Any) -> None:

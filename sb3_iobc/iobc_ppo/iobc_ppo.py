@@ -170,6 +170,9 @@ class IOBCRecurrentPPO(RecurrentPPO):
         actions, guide_actions = data.actions, data.guide_actions
         if isinstance(self.action_space, spaces.Discrete):
             actions, guide_actions = actions.long().flatten(), guide_actions.long().flatten()
+        elif isinstance(self.action_space, spaces.MultiBinary):
+            # The buffer keeps int8 actions; Bernoulli.log_prob needs floats (stock RecurrentPPO crashes here).
+            actions = actions.float()
         mask = data.mask > 1e-8
         guided = (data.has_guide > 0) & mask
         beta = float(self.iobc_beta)

@@ -1,0 +1,196 @@
+"""IOBCRecurrentPPO: equivalence with RecurrentPPO at β = 0, the guide channel's alignment, learning, any action space."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor, VecNormalize
+
+from sb3_iobc import BetaScheduleCallback, IOBCRecurrentPPO
+from sb3_iobc.callbacks import beta_at
+from tests.toy_envs import CombinationLockEnv, GuidedIdentityEnv
+
+SMALL = {"lstm_hidden_size": 32, "net_arch": [32]}
+
+
+def _identity_env(n_envs: int = 2, vec_env_cls=DummyVecEnv, **kwargs):  # type: ignore[no-untyped-def]
+    return make_vec_env(GuidedIdentityEnv, n_envs=n_envs, seed=0, env_kwargs=kwargs, vec_env_cls=vec_env_cls)
+
+
+def _accuracy(model, env_kwargs: dict, steps: int = 300, first_steps_only: bool = False) -> float:  # type: ignore[no-untyped-def]
+    env = GuidedIdentityEnv(**env_kwargs)
+    obs, _ = env.reset(seed=123)
+    state, start, hits, total, t = None, np.array([True]), 0, 0, 0
+    for _ in range(steps):
+        action, state = model.predict(obs[None], state=state, episode_start=start, deterministic=True)
+        right = env.correct(env._symbol)
+        if not first_steps_only or t == 0:
+            hits += bool(np.allclose(np.asarray(action[0], dtype=float), np.asarray(right, dtype=float), atol=0.15))
+            total += 1
+        obs, _, done, _, _ = env.step(action[0])
+        t += 1
+        start = np.array([done])
+        if done:
+            obs, _ = env.reset()
+            t = 0
+    return hits / total
+
+
+def test_beta_zero_matches_recurrent_ppo() -> None:
+    """The fast path and the factored loss must not change the mathematics: same losses and parameters."""
+    kwargs = dict(n_steps=32, batch_size=32, n_epochs=2, seed=3, policy_kwargs=SMALL)
+    # Construct and train one after the other: construction re-seeds the global generators.
+    ref = RecurrentPPO("MlpLstmPolicy", _identity_env(episode_length=5), **kwargs)
+    initial = [p.detach().clone() for p in ref.policy.parameters()]
+    ref.learn(64)
+    ours = IOBCRecurrentPPO("MlpLstmPolicy", _identity_env(episode_length=5), iobc_beta=0.0, **kwargs)
+    for p_ref, p_ours in zip(initial, ours.policy.parameters(), strict=True):
+        assert th.equal(p_ref, p_ours)
+    ours.learn(64)
+    for key in ("train/policy_gradient_loss", "train/value_loss", "train/entropy_loss", "train/approx_kl", "train/loss"):
+        assert ref.logger.name_to_value[key] == pytest.approx(ours.logger.name_to_value[key], rel=1e-4, abs=1e-6), key
+    for p_ref, p_ours in zip(ref.policy.parameters(), ours.policy.parameters(), strict=True):
+        assert th.allclose(p_ref, p_ours, atol=1e-5)
+    assert "iobc/bc_loss" not in ours.logger.name_to_value  # β = 0: the guide term is never computed
+
+
+@pytest.mark.parametrize("vec_env_cls", [DummyVecEnv, SubprocVecEnv])
+def test_guide_channel_is_aligned(vec_env_cls) -> None:  # type: ignore[no-untyped-def]
+    """An exact guide teaches the mapping (first steps of episodes included); a guide one step late must not."""
+    results = {}
+    for shift in (0, 1):
+        env = _identity_env(4, vec_env_cls, shift=shift, episode_length=5)
+        model = IOBCRecurrentPPO("MlpLstmPolicy", env, iobc_beta=1.0, n_steps=32, batch_size=64, n_epochs=4,
+                                 learning_rate=3e-3, seed=0, policy_kwargs=SMALL)  # fmt: skip
+        model.learn(3000)
+        results[shift] = (_accuracy(model, {"shift": 0}), _accuracy(model, {"shift": 0}, 500, first_steps_only=True))
+        env.close()
+    assert results[0][0] >= 0.95 and results[0][1] >= 0.9, results
+    assert results[1][0] <= 0.5, results
+
+
+def test_alignment_under_vec_wrappers() -> None:
+    """VecMonitor/VecNormalize keep their own reset_infos; the guide must come from the base VecEnv's."""
+    base = DummyVecEnv([lambda: GuidedIdentityEnv(episode_length=5)] * 4)
+    base.seed(0)
+    env = VecNormalize(VecMonitor(base), norm_obs=False, norm_reward=True)
+    model = IOBCRecurrentPPO("MlpLstmPolicy", env, iobc_beta=1.0, n_steps=32, batch_size=64, n_epochs=4,
+                             learning_rate=3e-3, seed=0, policy_kwargs=SMALL)  # fmt: skip
+    model.learn(3000)
+    assert _accuracy(model, {"shift": 0}, 500, first_steps_only=True) >= 0.9
+    assert model.logger.name_to_value["iobc/guide_agreement"] > 0.6
+
+
+@pytest.mark.slow
+def test_iobc_learns_sparse_task_faster_than_baseline() -> None:
+    """On a combination lock (reward only when all 6 answers are right) IOBC succeeds; plain PPO cannot in the budget."""
+    success = {}
+    for beta in (1.0, 0.0):
+        env = make_vec_env(CombinationLockEnv, n_envs=4, seed=1)
+        model = IOBCRecurrentPPO("MlpLstmPolicy", env, iobc_beta=beta, n_steps=32, batch_size=64, n_epochs=4,
+                                 learning_rate=3e-3, seed=1, policy_kwargs=SMALL)  # fmt: skip
+        model.learn(3000)
+        test_env = CombinationLockEnv()
+        wins = 0
+        for ep in range(40):
+            obs, _ = test_env.reset(seed=1000 + ep)
+            state, start, done, info = None, np.array([True]), False, {}
+            while not done:
+                action, state = model.predict(obs[None], state=state, episode_start=start, deterministic=True)
+                obs, _, done, _, info = test_env.step(int(action[0]))
+                start = np.array([False])
+            wins += bool(info["is_success"])
+        success[beta] = wins / 40
+    assert success[1.0] >= 0.9, success
+    assert success[0.0] <= 0.3, success
+
+
+@pytest.mark.parametrize("kind", ["discrete", "multidiscrete", "box", "multibinary"])
+def test_every_action_space_kind_learns_from_the_guide(kind: str) -> None:
+    env = _identity_env(2, kind=kind)
+    model = IOBCRecurrentPPO("MlpLstmPolicy", env, iobc_beta=1.0, n_steps=32, batch_size=64, n_epochs=4,
+                             learning_rate=3e-3, seed=0, policy_kwargs=SMALL)  # fmt: skip
+    model.learn(128)
+    first = model.logger.name_to_value["iobc/guide_log_prob"]
+    model.learn(1500, reset_num_timesteps=False)
+    last = model.logger.name_to_value["iobc/guide_log_prob"]
+    assert np.isfinite(first) and np.isfinite(last)
+    assert last > first + 0.3, (first, last)
+    assert model.logger.name_to_value["iobc/guided_fraction"] == 1.0
+    for p in model.policy.parameters():
+        assert th.isfinite(p).all()
+
+
+class _NoGuideEnv(GuidedIdentityEnv):
+    def _info(self):  # type: ignore[no-untyped-def]
+        return {}
+
+
+class _BadGuideEnv(GuidedIdentityEnv):
+    def _info(self):  # type: ignore[no-untyped-def]
+        return {"guide_action": 99}  # outside Discrete(4)
+
+
+def test_minibatches_without_guides_add_nothing() -> None:
+    env = make_vec_env(_NoGuideEnv, n_envs=2, seed=0)
+    model = IOBCRecurrentPPO("MlpLstmPolicy", env, iobc_beta=2.0, n_steps=32, batch_size=32, n_epochs=1, policy_kwargs=SMALL)
+    model.learn(64)
+    logged = model.logger.name_to_value
+    assert np.isfinite(logged["train/loss"]) and "iobc/bc_loss" not in logged
+    assert logged["iobc/guided_fraction"] == 0.0
+    assert all(th.isfinite(p).all() for p in model.policy.parameters())
+
+
+def test_guides_outside_the_action_space_are_counted_not_used() -> None:
+    env = make_vec_env(_BadGuideEnv, n_envs=2, seed=0)
+    model = IOBCRecurrentPPO("MlpLstmPolicy", env, iobc_beta=2.0, n_steps=16, batch_size=32, n_epochs=1, policy_kwargs=SMALL)
+    model.learn(32)
+    assert model.logger.name_to_value["iobc/invalid_guide_actions"] > 0
+    assert model.logger.name_to_value["iobc/guided_fraction"] == 0.0
+
+
+def test_beta_schedules() -> None:
+    assert beta_at(0, 2.0, 0.0, 100, "linear") == 2.0
+    assert beta_at(50, 2.0, 0.0, 100, "linear") == pytest.approx(1.0)
+    assert beta_at(500, 2.0, 0.0, 100, "linear") == 0.0
+    assert beta_at(50, 2.0, 0.0, 100, "constant") == 2.0
+    assert beta_at(0, 2.0, 0.0, 100, "exponential") == pytest.approx(2.0)
+    assert 0.0 < beta_at(50, 2.0, 0.0, 100, "exponential") < 1.0
+    assert beta_at(100, 2.0, 0.0, 100, "exponential") == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(ValueError, match="schedule"):
+        BetaScheduleCallback(100, schedule="cosine")
+    with pytest.raises(ValueError, match="decay_steps"):
+        BetaScheduleCallback(0)
+    with pytest.raises(ValueError, match="iobc_beta"):
+        IOBCRecurrentPPO("MlpLstmPolicy", _identity_env(), iobc_beta=-1.0)
+
+
+def test_beta_resumes_after_save_and_load(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    model = IOBCRecurrentPPO("MlpLstmPolicy", _identity_env(), iobc_beta=2.0, n_steps=32, batch_size=32, n_epochs=1, policy_kwargs=SMALL)
+    model.learn(256, callback=BetaScheduleCallback(decay_steps=1000))
+    assert model.iobc_beta == pytest.approx(beta_at(model.num_timesteps, 2.0, 0.0, 1000, "linear"))
+    model.save(tmp_path / "m.zip")
+    loaded = IOBCRecurrentPPO.load(tmp_path / "m.zip", env=_identity_env())
+    assert loaded.iobc_beta == pytest.approx(model.iobc_beta) and loaded.iobc_beta_initial == 2.0
+    assert loaded.guide_key == "guide_action"
+    loaded.learn(128, callback=BetaScheduleCallback(decay_steps=1000), reset_num_timesteps=False)
+    assert loaded.num_timesteps == 384
+    assert loaded.iobc_beta == pytest.approx(beta_at(384, 2.0, 0.0, 1000, "linear"))
+    override = IOBCRecurrentPPO.load(tmp_path / "m.zip", iobc_beta=0.5)
+    assert override.iobc_beta == 0.5
+    obs = np.zeros((1, 4), dtype=np.float32)
+    a1, _ = model.predict(obs, deterministic=True)
+    a2, _ = loaded.__class__.load(tmp_path / "m.zip").predict(obs, deterministic=True)
+    assert np.array_equal(a1, a2)
+
+
+def test_buffer_keeps_uint8_images() -> None:
+    import relegsim_env  # noqa: F401  (registers the env)
+
+    env = make_vec_env("ReLeGSim-Small-Level1-v0", n_envs=1, seed=0)
+    model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, n_steps=8, batch_size=8, n_epochs=1)
+    assert model.rollout_buffer.observations["image"].dtype == np.uint8
+    model.learn(8)
