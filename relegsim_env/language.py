@@ -224,11 +224,18 @@ class Language:
     # ------------------------------------------------------------------ masks
     def token_mask(self, sim: Simulation) -> np.ndarray:
         """``(K, V)`` uint8: which tokens the current state allows in each kind of slot."""
-        v = self.vocab
-        mask = np.zeros((len(MASK_ROWS), len(v)), dtype=np.uint8)
         alive = [u.index for u in sim.own if u.alive]
         detected = [int(i) for i in np.flatnonzero(sim.detected[: len(sim.enemies)])]
         supports = [a for a in SUPPORT_NAMES if sim.support_uses.get(a, 0) > 0]
+        return self.mask_from(alive, detected, supports)
+
+    def mask_from(self, alive: list[int], detected: list[int], supports: list[str]) -> np.ndarray:
+        """The token mask for living own units ``alive``, detected enemies ``detected`` and usable ``supports``.
+
+        Consistent by construction: a head or verb is allowed only when its argument row has a token.
+        """
+        v = self.vocab
+        mask = np.zeros((len(MASK_ROWS), len(v)), dtype=np.uint8)
         mask[ROW_COMMAND, v.colon] = 1
         if alive:
             mask[ROW_COMMAND, v["own_entity"]] = 1

@@ -130,3 +130,40 @@ class LevelWinEnv(gym.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         won = bool(self.np_random.random() < self.win_probs[self.level - 1])
         return np.zeros(1, dtype=np.float32), float(won), True, False, {"level": self.level, "is_success": won}
+
+
+class TokenTargetEnv(gym.Env):
+    """One-step episodes: the observation names a target (one of ``n``); the right action is the sentence ``f(target)``.
+
+    Action ``MultiDiscrete([n] * length)`` without grammar; ``obs["action_mask"]`` (flat, MaskablePPO layout) forbids
+    one wrong value per position. Reward: the share of right tokens; ``info["guide_action"]`` is the right sentence.
+    """
+
+    def __init__(self, n: int = 4, length: int = 3) -> None:
+        self.n, self.length = n, length
+        self.observation_space = spaces.Dict(
+            {
+                "vector": spaces.Box(0.0, 1.0, (n,), dtype=np.float32),
+                "action_mask": spaces.Box(0, 1, (n * length,), dtype=np.uint8),
+            }
+        )
+        self.action_space = spaces.MultiDiscrete([n] * length)
+        self.target = 0
+
+    def sentence(self, target: int) -> np.ndarray:
+        return (target + np.arange(self.length)) % self.n
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        mask = np.ones((self.length, self.n), dtype=np.uint8)
+        right = self.sentence(self.target)
+        mask[np.arange(self.length), (right + 1) % self.n] = 0  # one wrong token per position is masked out
+        return {"vector": (np.arange(self.n) == self.target).astype(np.float32), "action_mask": mask.reshape(-1)}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        self.target = int(self.np_random.integers(self.n))
+        return self._obs(), {"guide_action": self.sentence(self.target)}
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        right = np.asarray(action) == self.sentence(self.target)
+        return self._obs(), float(right.mean()), True, False, {"is_success": bool(right.all())}

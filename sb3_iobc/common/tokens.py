@@ -133,6 +133,11 @@ class TokenDecoder(nn.Module):
     # ------------------------------------------------------------------ evaluation (one teacher-forced pass)
     def evaluate(self, latent: th.Tensor, obs_mask: th.Tensor | None, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Log-probability and entropy (sum of conditional entropies) of GIVEN sentences ``(B, L)``."""
+        token_log_p, entropy = self.per_token(latent, obs_mask, actions)
+        return token_log_p.sum(dim=1), entropy.sum(dim=1)
+
+    def per_token(self, latent: th.Tensor, obs_mask: th.Tensor | None, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``(B, L)`` log-probability of each given token and conditional entropy at each position."""
         tokens = actions.long().clamp(0, self.vocab_size - 1)
         batch = tokens.shape[0]
         state = th.full((batch,), self.initial_state, dtype=th.long, device=tokens.device)
@@ -154,7 +159,7 @@ class TokenDecoder(nn.Module):
         token_log_p = th.where(forced & token_ok, th.zeros_like(token_log_p), token_log_p)
         entropy = -th.where(allowed, log_p.exp() * log_p, th.zeros_like(log_p)).sum(-1)
         entropy = th.where(forced, th.zeros_like(entropy), entropy)
-        return token_log_p.sum(dim=1), entropy.sum(dim=1)
+        return token_log_p, entropy
 
     # ------------------------------------------------------------------ generation (loop over L, batched)
     def sample(

@@ -1,0 +1,171 @@
+"""The autoregressive masked token policy: validity under masks, exact log-probabilities, entropy, learning."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.env_util import make_vec_env
+
+import relegsim_env  # noqa: F401  (registers the envs)
+from relegsim_env.core.levels import MAX_ENEMY_UNITS, MAX_OWN_UNITS, SUPPORT_NAMES
+from relegsim_env.language import Language
+from sb3_iobc import AutoregressiveLstmPolicy, IOBCRecurrentPPO
+from sb3_iobc.common.tokens import IMPOSSIBLE_LOG_PROB, GrammarSpec, TokenDecoder
+from tests.toy_envs import TokenTargetEnv
+
+LANG = Language(map_size=32, sentence_length=16)
+
+
+def _decoder(seed: int = 0, spec: GrammarSpec | None = None) -> TokenDecoder:
+    th.manual_seed(seed)
+    dec = TokenDecoder(8, spec or GrammarSpec.from_action_space(LANG.action_space))
+    with th.no_grad():  # a trained-looking, far from uniform head makes the checks meaningful
+        dec.head.weight.normal_(0, 1.0)
+    return dec
+
+
+masks = st.builds(
+    lambda alive, detected, supports: LANG.mask_from(sorted(alive), sorted(detected), sorted(supports)),
+    st.sets(st.integers(0, MAX_OWN_UNITS - 1), min_size=1),
+    st.sets(st.integers(0, MAX_ENEMY_UNITS - 1)),
+    st.sets(st.sampled_from(SUPPORT_NAMES)),
+)
+
+
+@settings(max_examples=25, deadline=None)
+@given(mask=masks, seed=st.integers(0, 10_000))
+def test_sampled_sentences_pass_grammar_and_masks(mask: np.ndarray, seed: int) -> None:
+    dec = _decoder(seed)
+    batch = 200
+    obs_mask = th.as_tensor(mask[None].repeat(batch, 0)) > 0
+    tokens, _, _ = dec.sample(th.randn(batch, 8), obs_mask)
+    for sentence in tokens.numpy():
+        assert LANG.is_valid(sentence, mask), LANG.to_text(sentence)
+        commands, invalid = LANG.parse(sentence, mask)
+        assert invalid == 0
+
+
+def test_teacher_forced_log_prob_equals_sampling_log_prob() -> None:
+    dec = _decoder(1)
+    mask = LANG.mask_from([0, 1, 2], [0, 3], ["artillery"])
+    obs_mask = th.as_tensor(mask[None].repeat(512, 0)) > 0
+    latent = th.randn(512, 8)
+    tokens, lp_sample, ent_sample = dec.sample(latent, obs_mask)
+    lp_eval, ent_eval = dec.evaluate(latent, obs_mask, tokens)
+    assert th.allclose(lp_sample, lp_eval, atol=1e-5)
+    assert th.allclose(ent_sample, ent_eval, atol=1e-5)
+
+
+def test_entropy_matches_minus_mean_log_prob() -> None:
+    """Both are unbiased estimates of the sentence entropy at one state."""
+    dec = _decoder(2)
+    mask = LANG.mask_from([0, 1], [2], [])
+    n = 20_000
+    latent = th.randn(1, 8).repeat(n, 1)
+    obs_mask = th.as_tensor(mask[None].repeat(n, 0)) > 0
+    with th.no_grad():
+        _, lp, ent = dec.sample(latent, obs_mask)
+    assert float(ent.mean()) == pytest.approx(float(-lp.mean()), rel=0.03)
+
+
+def test_masked_tokens_have_zero_probability_and_padding_contributes_zero() -> None:
+    dec = _decoder(3)
+    mask = LANG.mask_from([0], [], [])  # no enemy detected: "attack" is masked
+    obs_mask = th.as_tensor(mask[None]) > 0
+    latent = th.randn(1, 8)
+    attack = th.as_tensor(LANG.from_text("own_entity 0 attack enemy_entity 0")[None])
+    assert float(dec.evaluate(latent, obs_mask, attack)[0].detach()) < IMPOSSIBLE_LOG_PROB
+    observe = th.as_tensor(LANG.from_text("own_entity 0 observe")[None])
+    token_lp, token_ent = dec.per_token(latent, obs_mask, observe)
+    # "own_entity 0 observe <colon>" then the sentence is over: the remaining 12 forced paddings add exactly 0.
+    assert th.all(token_lp[0, 5:] == 0) and th.all(token_ent[0, 5:] == 0)
+    # Forced tokens are free too: the only living unit's index (1) and the <colon> after a stance verb (3).
+    assert token_lp[0, 1] == 0 and token_lp[0, 3] == 0
+    assert token_lp[0, 0] < 0 and token_lp[0, 2] < 0 and token_lp[0, 4] < 0
+    probs = th.softmax(th.where(th.as_tensor(LANG.allowed_tokens(0, mask)), th.zeros(1), th.full((1,), -1e9)), -1)
+    assert probs[LANG.vocab["drop"]] == 0  # no support left: drop is impossible at the start
+
+
+def test_plain_multidiscrete_with_flat_mask() -> None:
+    space = spaces.MultiDiscrete([3, 5, 2])
+    spec = GrammarSpec.from_action_space(space)
+    dec = _decoder(4, spec)
+    flat = np.ones((64, 10), dtype=np.uint8)
+    flat[:, 0] = 0  # position 0 may not be 0
+    flat[:, 3 + 4] = 0  # position 1 may not be 4
+    obs = {"action_mask": th.as_tensor(flat)}
+    latent = th.randn(64, 8)
+    tokens, lp, _ = dec.sample(latent, dec.observation_mask(obs))
+    t = tokens.numpy()
+    assert (t[:, 0] != 0).all() and (t[:, 0] < 3).all()
+    assert (t[:, 1] != 4).all() and (t[:, 1] < 5).all()
+    assert (t[:, 2] < 2).all()
+    assert th.allclose(lp, dec.evaluate(latent, dec.observation_mask(obs), tokens)[0], atol=1e-5)
+
+
+def test_ppo_update_with_zero_learning_rate_has_ratio_one() -> None:
+    """Rollout log-probs (sampling, step by step) and training log-probs (teacher-forced, fused LSTM) agree."""
+    env = make_vec_env("ReLeGSim-Small-Level3-v0", n_envs=2, seed=0)
+    model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, learning_rate=0.0, n_steps=32, batch_size=32, n_epochs=2,
+                             iobc_beta=1.0, seed=0, policy_kwargs={"lstm_hidden_size": 32})  # fmt: skip
+    model.learn(64)
+    assert model.logger.name_to_value["train/approx_kl"] < 1e-6
+    assert model.logger.name_to_value["train/clip_fraction"] == 0.0
+    assert model.logger.name_to_value["iobc/invalid_guide_actions"] == 0
+
+
+def test_predict_and_save_load_keep_everything(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    env = make_vec_env("ReLeGSim-Small-Level1-v0", n_envs=1, seed=0)
+    model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, n_steps=8, batch_size=8, n_epochs=1, seed=0,
+                             policy_kwargs={"lstm_hidden_size": 24, "decoder_hidden_dim": 40})  # fmt: skip
+    obs = env.reset()
+    action, state = model.predict(obs, deterministic=True)
+    assert LANG.__class__(32, 16).is_valid(action[0], obs["token_mask"][0])
+    model.policy.save(tmp_path / "policy.pt")
+    policy = AutoregressiveLstmPolicy.load(tmp_path / "policy.pt")
+    assert policy.lstm_actor.hidden_size == 24 and policy.decoder.gru.hidden_size == 40
+    again, _ = policy.predict(obs, deterministic=True)
+    assert np.array_equal(action, again)
+    model.save(tmp_path / "model.zip")
+    loaded = IOBCRecurrentPPO.load(tmp_path / "model.zip")
+    assert np.array_equal(loaded.predict(obs, deterministic=True)[0], action)
+
+
+def test_policy_works_in_plain_recurrent_ppo() -> None:
+    env = make_vec_env("ReLeGSim-Small-Level2-v0", n_envs=2, seed=0)
+    model = RecurrentPPO(AutoregressiveLstmPolicy, env, n_steps=16, batch_size=32, n_epochs=1, policy_kwargs={"lstm_hidden_size": 16})
+    model.learn(32)
+    assert np.isfinite(model.logger.name_to_value["train/loss"])
+
+
+TASK = {"n": 8, "length": 4}
+
+
+def _exact_accuracy(model, episodes: int = 200) -> float:  # type: ignore[no-untyped-def]
+    env = TokenTargetEnv(**TASK)
+    hits = 0
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=ep)
+        batch = {k: v[None] for k, v in obs.items()}
+        action, _ = model.predict(batch, episode_start=np.array([True]), deterministic=True)
+        hits += bool(np.array_equal(action[0], env.sentence(env.target)))
+    return hits / episodes
+
+
+@pytest.mark.slow
+def test_token_task_iobc_learns_and_reward_alone_is_slower() -> None:
+    accuracy = {}
+    for beta in (1.0, 0.0):
+        env = make_vec_env(TokenTargetEnv, n_envs=4, seed=0, env_kwargs=TASK)
+        model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, iobc_beta=beta, n_steps=32, batch_size=64, n_epochs=4,
+                                 learning_rate=3e-3, seed=0, policy_kwargs={"lstm_hidden_size": 32, "net_arch": [32]})  # fmt: skip
+        model.learn(1536)
+        accuracy[beta] = _exact_accuracy(model)
+    assert accuracy[1.0] >= 0.95, accuracy
+    assert accuracy[0.0] < accuracy[1.0], accuracy
+    assert accuracy[0.0] > 0.05, accuracy  # reward alone learns something (random under the mask: (1/7)^4 < 0.001)
