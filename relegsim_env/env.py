@@ -206,6 +206,8 @@ class ReLeGSimEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
+        if seed is not None:  # a seeded reset restarts the fixed scenario sets too
+            self._fixed_counter[:] = 0
         options = dict(options or {})
         unknown = set(options) - {"level", "scenario_index"}
         if unknown:

@@ -232,7 +232,10 @@ class Language:
     def mask_from(self, alive: list[int], detected: list[int], supports: list[str]) -> np.ndarray:
         """The token mask for living own units ``alive``, detected enemies ``detected`` and usable ``supports``.
 
-        Consistent by construction: a head or verb is allowed only when its argument row has a token.
+        Consistent by construction: a head or verb is allowed only when its argument row has a token, so every
+        automaton state reachable under the combined mask allows at least one token (a policy never faces an
+        all-masked step). States that the mask makes unreachable (e.g. the enemy index without a detected enemy)
+        may have an empty row.
         """
         v = self.vocab
         mask = np.zeros((len(MASK_ROWS), len(v)), dtype=np.uint8)

@@ -108,11 +108,13 @@ class LevelWinEnv(gym.Env):
     :param win_probs: win probability of each level 1..K
     """
 
-    def __init__(self, win_probs: tuple[float, ...] = (0.9, 0.9, 0.9, 0.9, 0.9)) -> None:
+    def __init__(self, win_probs: tuple[float, ...] = (0.9, 0.9, 0.9, 0.9, 0.9), start_level: int | None = None) -> None:
         self.win_probs = tuple(win_probs)
         self.observation_space = spaces.Box(0.0, 1.0, (1,), dtype=np.float32)
         self.action_space = spaces.Discrete(2)
         self.level_probs = np.full(len(win_probs), 1.0 / len(win_probs))
+        if start_level is not None:  # until told otherwise, play only this level
+            self.level_probs = (np.arange(1, len(win_probs) + 1) == start_level).astype(np.float64)
         self.level = 1
 
     def set_level_distribution(self, probs: np.ndarray) -> None:

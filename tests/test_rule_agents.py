@@ -1,0 +1,40 @@
+"""The guides: good on their own levels, far above the random valid policy, never a sentence the mask forbids."""
+
+from __future__ import annotations
+
+import pytest
+
+from rule_agents.evaluate import evaluate, main
+
+EPISODES = 50  # seeded: the same 50 scenarios every run
+
+
+@pytest.mark.parametrize(("agent", "level", "at_least"), [("move", 1, 0.95), ("move", 2, 0.85), ("flank", 3, 0.6)])
+def test_guides_win_their_levels_far_above_random(agent: str, level: int, at_least: float) -> None:
+    guide = evaluate(agent, level, EPISODES)
+    random = evaluate("random", level, EPISODES)
+    assert guide.win_rate >= at_least, guide
+    assert guide.win_rate >= random.win_rate + 0.5, (guide, random)
+    assert guide.invalid_commands == 0 and guide.mask_violations == 0
+    assert random.invalid_commands == 0 and random.mask_violations == 0
+
+
+def test_flanking_beats_walking_in_on_level_3() -> None:
+    assert evaluate("flank", 3, EPISODES).win_rate > evaluate("move", 3, EPISODES).win_rate + 0.4
+
+
+@pytest.mark.parametrize("level", range(4, 13))
+def test_guides_answer_valid_sentences_beyond_their_levels(level: int) -> None:
+    for agent in ("move", "flank"):
+        result = evaluate(agent, level, 2, map_size=32)
+        assert result.invalid_commands == 0 and result.mask_violations == 0, result
+
+
+def test_evaluate_command_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--level", "1", "--episodes", "3", "--agents", "move,random", "--map-size", "32"]) == 0
+    out = capsys.readouterr().out
+    assert "move" in out and "random" in out
+    with pytest.raises(SystemExit):
+        main(["--level", "13"])
+    with pytest.raises(SystemExit):
+        main(["--agents", "oracle"])
