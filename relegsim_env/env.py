@@ -369,6 +369,32 @@ class ReLeGSimEnv(gym.Env):
             d += math.hypot(dx, dy)
         return -d / len(alive) / self.map_size
 
+    def spatial_probe(self, obs: dict[str, np.ndarray], unit: int = 0, stride: int = 1) -> tuple[dict[str, np.ndarray], tuple[int, int]]:
+        """Copies of ``obs`` with own unit ``unit`` moved to every ``stride``-th cell (for value maps, paper §3.1).
+
+        :return: the batch of observations (row-major over the probed cells) and the probe grid's shape
+        """
+        n = self.map_size
+        o = 4 + unit * OWN_FEATURES
+        if not 0 <= unit < MAX_OWN_UNITS or obs["vector"][o] <= 0:
+            raise ValueError(f"own unit {unit} is not alive in this observation")
+        cells = np.arange(0, n, stride)
+        ys, xs = np.meshgrid(cells, cells, indexing="ij")
+        ys, xs = ys.ravel(), xs.ravel()
+        k = len(xs)
+        image = np.repeat(obs["image"][None], k, axis=0)
+        vector = np.repeat(obs["vector"][None], k, axis=0)
+        ox = min(n - 1, round(float(obs["vector"][o + 1]) * n))
+        oy = min(n - 1, round(float(obs["vector"][o + 2]) * n))
+        own = IMAGE_CHANNELS.index("own_units")
+        pixel = obs["image"][own, oy, ox]
+        image[:, own, oy, ox] = 0
+        image[np.arange(k), own, ys, xs] = pixel
+        vector[:, o + 1] = xs / n
+        vector[:, o + 2] = ys / n
+        batch = {"image": image, "vector": vector, "token_mask": np.repeat(obs["token_mask"][None], k, axis=0)}
+        return batch, (len(cells), len(cells))
+
     # ------------------------------------------------------------------ rendering
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

@@ -1,0 +1,135 @@
+"""Zoo configs, ``python -m sb3_iobc.train``, TensorBoard dashboards, ``-i`` resume and the ``sb3-iobc`` command."""
+
+from __future__ import annotations
+
+import glob
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from sb3_iobc import IOBCRecurrentPPO
+from sb3_iobc.callbacks import beta_at
+from sb3_iobc.cli import main as cli
+from sb3_iobc.train import main as zoo_train
+from sb3_iobc.zoo import CONFIG_DIR, ConfigError, load_config, load_saved_yaml
+
+ENTRIES = [
+    (algo, env_id)
+    for algo in ("iobc_ppo_lstm", "ppo_lstm")
+    for env_id in yaml.safe_load((CONFIG_DIR / f"{algo}.yml").read_text())
+    if "-v" in env_id
+]
+SMALLER = ["--hyperparams", "n_envs:2", "n_steps:32", "batch_size:64"]
+
+
+def _train(tmp: Path, *args: str) -> int:
+    return zoo_train(["-f", str(tmp / "logs"), "-tb", str(tmp / "runs"), "--seed", "0", "--eval-freq", "-1", *args])
+
+
+def _saved_model(tmp: Path, algo: str, env_id: str, run: int = 1) -> Path:
+    return tmp / "logs" / algo / f"{env_id}_{run}" / f"{env_id}.zip"
+
+
+@pytest.mark.parametrize(("algo", "env_id"), ENTRIES)
+def test_every_yaml_entry_trains_through_the_zoo(tmp_path: Path, algo: str, env_id: str) -> None:
+    assert _train(tmp_path, "--algo", algo, "--env", env_id, "-n", "128", *SMALLER) == 0
+    assert _saved_model(tmp_path, algo, env_id).is_file()
+
+
+def _events(tmp: Path) -> list:  # type: ignore[type-arg]
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    events = []
+    for path in glob.glob(str(tmp / "runs" / "**" / "events.out.tfevents*"), recursive=True):
+        events += list(EventFileLoader(path).Load())
+    return events
+
+
+def test_dashboards_and_resume(tmp_path: Path) -> None:
+    assert _train(tmp_path, "--env", "ReLeGSim-Small-v0", "-n", "256", *SMALLER) == 0
+    tags, plugins = set(), set()
+    for event in _events(tmp_path):
+        for value in event.summary.value:
+            tags.add(value.tag)
+            plugins.add(value.metadata.plugin_data.plugin_name)
+    for tag in ("iobc/beta", "iobc/bc_loss", "iobc/guide_agreement", "curriculum/max_level", "curriculum/performance_index",
+                "eval/map_start", "eval/value_map", "custom_scalars__config__"):  # fmt: skip
+        assert tag in tags, tag
+    assert "hparams" in plugins and "images" in plugins
+
+    first = _saved_model(tmp_path, "iobc_ppo_lstm", "ReLeGSim-Small-v0")
+    before = IOBCRecurrentPPO.load(first)
+    assert _train(tmp_path, "--env", "ReLeGSim-Small-v0", "-n", "256", "-i", str(first), *SMALLER) == 0
+    after = IOBCRecurrentPPO.load(_saved_model(tmp_path, "iobc_ppo_lstm", "ReLeGSim-Small-v0", run=2))
+    assert after.num_timesteps == before.num_timesteps + 256  # the step count continues ...
+    assert after.iobc_beta == pytest.approx(beta_at(after.num_timesteps - 64, 2.0, 0.0, 50_000, "linear"), abs=0.01)  # ... β
+    assert after.curriculum_state["max_level"] >= before.curriculum_state["max_level"]  # ... and the level
+    assert set(before.curriculum_state["episodes"]) <= set(after.curriculum_state["episodes"])
+    config = load_saved_yaml(next((tmp_path / "logs").rglob("config.yml")))
+    assert dict(config)["policy"] == "AutoregressiveLstmPolicy"
+
+
+def test_bad_configs_fail_with_clear_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.yml"
+    bad.write_text("ReLeGSim-Small-v0: {policy: AutoregressiveLstmPolicy, n_timesteps: 10, iobc_betta: 2}\n")
+    assert _train(tmp_path, "--env", "ReLeGSim-Small-v0", "--conf-file", str(bad)) == 2
+    assert "iobc_betta" in capsys.readouterr().err
+    bad.write_text("ReLeGSim-Small-v0: {policy: X, n_timesteps: 10\n")
+    with pytest.raises(ConfigError, match="malformed YAML"):
+        load_config(bad, "ReLeGSim-Small-v0", "iobc_ppo_lstm")
+    cases = {
+        "policy_kwargs: 'dict(net_arch=[8])'": "policy_kwargs must be a YAML mapping",
+        "callback: [os.system]": "not an allowed class name",
+        "policy_kwargs: {activation_fn: builtins.eval}": "not an allowed class name",
+        "callback: [{sb3_iobc.callbacks.BetaScheduleCallback: {decay: 5}}]": "unknown argument",
+        "normalize: 'dict(norm_obs=False)'": "never eval'd",
+    }
+    for line, message in cases.items():
+        bad.write_text(f"ReLeGSim-Small-v0:\n  policy: AutoregressiveLstmPolicy\n  n_timesteps: 10\n  {line}\n")
+        with pytest.raises(ConfigError, match=message):
+            load_config(bad, "ReLeGSim-Small-v0", "iobc_ppo_lstm")
+    with pytest.raises(ConfigError, match="no entry for 'CartPole-v1'"):
+        load_config(CONFIG_DIR / "iobc_ppo_lstm.yml", "CartPole-v1", "iobc_ppo_lstm")
+    evil = tmp_path / "config.yml"
+    evil.write_text("!!python/object/apply:os.system ['echo pwned']\n")
+    with pytest.raises(yaml.constructor.ConstructorError):
+        load_saved_yaml(evil)
+
+
+def test_cli_evaluate_watch_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import relegsim_env  # noqa: F401
+    from stable_baselines3.common.env_util import make_vec_env
+
+    model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", make_vec_env("ReLeGSim-Small-v0", n_envs=1), n_steps=8, batch_size=8)
+    model.save(tmp_path / "m.zip")
+    assert cli(["evaluate", str(tmp_path / "m.zip"), "--levels", "1", "2", "--episodes", "2"]) == 0
+    assert "win rate" in capsys.readouterr().out
+    assert cli(["watch", "--guide", "flank", "--level", "3", "--out", str(tmp_path / "flank.gif")]) == 0
+    assert (tmp_path / "flank.gif").stat().st_size > 1000
+    assert cli(["watch", str(tmp_path / "m.zip"), "--level", "1", "--max-steps", "5", "--out", str(tmp_path / "m.gif")]) == 0
+    (tmp_path / "corrupt.zip").write_bytes(b"not a zip")
+    assert cli(["evaluate", str(tmp_path / "corrupt.zip")]) == 2
+    assert "not a readable SB3 checkpoint" in capsys.readouterr().err
+    assert cli(["evaluate", str(tmp_path / "m.zip"), "--levels", "13"]) == 2
+    assert "out of range" in capsys.readouterr().err
+    assert cli(["evaluate", str(tmp_path / "missing.zip")]) == 2
+    with pytest.raises(SystemExit):
+        cli(["train", "--algo", "dqn"])
+
+
+def test_compare_smoke_produces_table_and_plots(tmp_path: Path) -> None:
+    """CI-sized: two seeds, a tiny budget, real runs, the table and every figure."""
+    out = tmp_path / "cmp"
+    args = ["--timesteps", "256", "--seeds", "0", "1", "--workers", "2", "--checkpoint-every", "128", "--out", str(out)]
+    assert cli(["compare", *args]) == 0
+    rows = (out / "results.csv").read_text().splitlines()
+    assert rows[0] == "variant,seed,steps,metric,level,value" and len(rows) > 10
+    assert {line.split(",")[0] for line in rows[1:]} == {"iobc", "baseline"}
+    for fig in ("fig7_guided_levels", "fig8_performance_index", "fig9_level_reached", "fig10_final_unguided"):
+        assert (out / f"{fig}.png").stat().st_size > 5000
+    summary = __import__("json").loads((out / "summary.json").read_text())
+    assert sorted(summary["variants"]["iobc"]["seeds"]) == [0, 1]
+    assert np.all(np.array(summary["variants"]["iobc"]["final_max_level"]) >= 1)
+    assert cli(["compare", *args]) == 0  # resumable: finished runs are skipped, the summary is rebuilt

@@ -1,0 +1,60 @@
+# The unguided baseline: sb3-contrib's RecurrentPPO with the SAME policy and hyperparameters as
+# iobc_ppo_lstm.yml, no behavior cloning. The envs skip computing guides (guided_levels: []).
+
+cpu: &cpu
+  policy: sb3_iobc.AutoregressiveLstmPolicy
+  n_envs: 4
+  n_steps: 64
+  batch_size: 128
+  n_epochs: 4
+  learning_rate: !!float 1e-3
+  gamma: 0.99
+  gae_lambda: 0.95
+  ent_coef: 0.01
+  clip_range: 0.2
+  max_grad_norm: 0.5
+  policy_kwargs:
+    lstm_hidden_size: 64
+    net_arch: [64]
+  env_kwargs:
+    guided_levels: []
+  callback:
+    - sb3_iobc.callbacks.CurriculumCallback:
+        initial_levels: 1
+        window: 20
+        min_episodes: 20
+    - sb3_iobc.tensorboard.DashboardCallback:
+        eval_freq: 10000
+
+fixed_level: &fixed
+  <<: *cpu
+  n_timesteps: !!float 2e4
+  callback: []
+
+ReLeGSim-Small-v0:
+  <<: *cpu
+  n_timesteps: !!float 1e5
+
+ReLeGSim-v0:
+  <<: *cpu
+  n_envs: 32
+  n_steps: 128
+  batch_size: 1024
+  learning_rate: !!float 3e-4
+  n_timesteps: !!float 3e8
+  policy_kwargs:
+    lstm_hidden_size: 256
+    net_arch: [256]
+  callback:
+    - sb3_iobc.callbacks.CurriculumCallback:
+        initial_levels: 3
+        window: 100
+        min_episodes: 50
+    - sb3_iobc.tensorboard.DashboardCallback:
+        eval_freq: 1000000
+
+ReLeGSim-Small-Level1-v0: *fixed
+ReLeGSim-Small-Level2-v0: *fixed
+ReLeGSim-Small-Level3-v0:
+  <<: *fixed
+  n_timesteps: !!float 5e4
