@@ -319,41 +319,42 @@ class ReLeGSimEnv(gym.Env):
         n = self.map_size
         img = self._static.copy()
         img[6] = sim.visible * np.uint8(255) if sim.level.fog else 255
-        vec = np.zeros(VECTOR_SIZE, dtype=np.float32)
-        vec[0] = 1.0 - sim.t / sim.level.max_steps
-        vec[1] = sim.level.index / NUM_LEVELS
         cx, cy = sim.scenario.target_center
-        vec[2], vec[3] = cx / n, cy / n
-        o = 4
+        # The vector is built as a Python list: a few hundred scalar numpy writes would cost more than the step.
+        vec = [1.0 - sim.t / sim.level.max_steps, sim.level.index / NUM_LEVELS, cx / n, cy / n]
+        blank_own = [0.0] * OWN_FEATURES
         for u in sim.own:
-            if u.alive:
-                img[7, u.y, u.x] = max(img[7, u.y, u.x], 64 + int(191 * u.strength / u.kind.strength))
-                vec[o : o + 5] = (1.0, u.x / n, u.y / n, u.strength / u.kind.strength, u.ammo / u.kind.ammunition)
-                vec[o + 5 + (1 if u.posture == HIDDEN else 2 if u.posture == OBSERVING else 0)] = 1.0
-                vec[o + 8 + u.order] = 1.0
-                if u.order in (1, 2):  # move / attack: where to
-                    tx, ty = u.order_args if u.order == 1 else sim.known_enemy_cell(u.order_args[0])
-                    vec[o + 8 + len(ORDER_KINDS)] = tx / n
-                    vec[o + 9 + len(ORDER_KINDS)] = ty / n
-            o += OWN_FEATURES
-        o = 4 + MAX_OWN_UNITS * OWN_FEATURES
+            if not u.alive:
+                vec += blank_own
+                continue
+            row = [1.0, u.x / n, u.y / n, u.strength / u.kind.strength, u.ammo / u.kind.ammunition, 0.0, 0.0, 0.0]
+            row[5 + (1 if u.posture == HIDDEN else 2 if u.posture == OBSERVING else 0)] = 1.0
+            order = [0.0] * len(ORDER_KINDS)
+            order[u.order] = 1.0
+            tx = ty = 0.0
+            if u.order in (1, 2):  # move / attack: where to
+                gx, gy = u.order_args if u.order == 1 else sim.known_enemy_cell(u.order_args[0])
+                tx, ty = gx / n, gy / n
+            vec += row + order + [tx, ty]
+            img[7, u.y, u.x] = 64 + int(191 * u.strength / u.kind.strength)
+        vec += blank_own * (MAX_OWN_UNITS - len(sim.own))
         for e in sim.enemies:
-            seen_at = int(sim.last_seen[e.index])
-            age = sim.t - seen_at
+            age = sim.t - int(sim.last_seen[e.index])
             if sim.detected[e.index] and e.alive:
                 img[8, e.y, e.x] = 64 + int(191 * e.strength / e.kind.strength)
-                vec[o : o + 5] = (1.0, e.x / n, e.y / n, e.strength / e.kind.strength, 0.0)
+                vec += [1.0, e.x / n, e.y / n, e.strength / e.kind.strength, 0.0]
             elif e.alive and age < LAST_KNOWN_DECAY:
                 lx, ly = int(sim.last_known[e.index, 0]), int(sim.last_known[e.index, 1])
                 img[9, ly, lx] = max(img[9, ly, lx], int(255 * (1 - age / LAST_KNOWN_DECAY)))
-                vec[o : o + 5] = (0.0, lx / n, ly / n, 0.0, age / LAST_KNOWN_DECAY)
-            o += ENEMY_FEATURES
-        for i, name in enumerate(SUPPORT_NAMES):
-            vec[o + i] = min(sim.support_uses.get(name, 0), 4) / 4.0
+                vec += [0.0, lx / n, ly / n, 0.0, age / LAST_KNOWN_DECAY]
+            else:
+                vec += [0.0] * ENEMY_FEATURES
+        vec += [0.0] * (ENEMY_FEATURES * (MAX_ENEMY_UNITS - len(sim.enemies)))
+        vec += [min(sim.support_uses.get(name, 0), 4) / 4.0 for name in SUPPORT_NAMES]
         if sim.known_mines.any():
             img[10] = sim.known_mines * np.uint8(255)
         self._token_mask = self.language.token_mask(sim)
-        return {"image": img, "vector": vec, "token_mask": self._token_mask.copy()}
+        return {"image": img, "vector": np.array(vec, dtype=np.float32), "token_mask": self._token_mask.copy()}
 
     def _distance_potential(self) -> float:
         sim = self.sim

@@ -178,6 +178,11 @@ class Language:
         self.base_allowed[REJECT, vocab.colon] = True
         self.min_remaining = self._min_remaining()
         self.grammar = self._positional_automaton()
+        # Plain-Python copies for the per-step walks (numpy scalar indexing costs more than the work itself).
+        self._transitions_list = self.grammar.transitions.tolist()
+        self._allowed_list = self.grammar.allowed.tolist()
+        self._rows_list = self.grammar.mask_rows.tolist()
+        self._mask_cache: dict[tuple[tuple[int, ...], tuple[int, ...], tuple[str, ...]], np.ndarray] = {}
         self.action_space = TokenActionSpace(self.grammar, sentence_length)
         self.num_mask_rows = len(MASK_ROWS)
 
@@ -224,10 +229,18 @@ class Language:
     # ------------------------------------------------------------------ masks
     def token_mask(self, sim: Simulation) -> np.ndarray:
         """``(K, V)`` uint8: which tokens the current state allows in each kind of slot."""
-        alive = [u.index for u in sim.own if u.alive]
-        detected = [int(i) for i in np.flatnonzero(sim.detected[: len(sim.enemies)])]
-        supports = [a for a in SUPPORT_NAMES if sim.support_uses.get(a, 0) > 0]
-        return self.mask_from(alive, detected, supports)
+        alive = tuple(u.index for u in sim.own if u.alive)
+        detected = tuple(i for i, seen in enumerate(sim.detected[: len(sim.enemies)].tolist()) if seen)
+        supports = tuple(a for a in SUPPORT_NAMES if sim.support_uses.get(a, 0) > 0)
+        key = (alive, detected, supports)
+        mask = self._mask_cache.get(key)
+        if mask is None:  # few distinct states per episode: cache them (read-only copies go out)
+            mask = self.mask_from(list(alive), list(detected), list(supports))
+            mask.setflags(write=False)
+            if len(self._mask_cache) > 4096:
+                self._mask_cache.clear()
+            self._mask_cache[key] = mask
+        return mask
 
     def mask_from(self, alive: list[int], detected: list[int], supports: list[str]) -> np.ndarray:
         """The token mask for living own units ``alive``, detected enemies ``detected`` and usable ``supports``.
@@ -260,12 +273,14 @@ class Language:
 
     def is_valid(self, tokens: np.ndarray, token_mask: np.ndarray) -> bool:
         """Whether every token of the sentence passes the combined mask."""
-        g = self.grammar
-        s = g.initial_state
-        for t in np.asarray(tokens, dtype=np.int64):
-            if not (0 <= t < len(self.vocab)) or not (g.allowed[s, t] and token_mask[g.mask_rows[s], t]):
+        rows = token_mask.tolist()
+        allowed, transitions, row_of = self._allowed_list, self._transitions_list, self._rows_list
+        s = self.grammar.initial_state
+        vocab = len(self.vocab)
+        for t in np.asarray(tokens).reshape(-1).tolist():
+            if not (isinstance(t, int) and 0 <= t < vocab) or not (allowed[s][t] and rows[row_of[s]][t]):
                 return False
-            s = int(g.transitions[s, t])
+            s = transitions[s][t]
         return True
 
     def sample(self, rng: np.random.Generator, token_mask: np.ndarray) -> np.ndarray:

@@ -1,0 +1,122 @@
+"""Training env-steps/s: IOBCRecurrentPPO vs stock RecurrentPPO (same env, policy, hyperparameters, process).
+
+    python -m benchmarks.train_speed [--steps 4096] [--repeats 2]
+
+Rows (each an A/B pair measured alternately, best of ``--repeats``):
+
+* ``mlp_lstm``: stock ``RecurrentPPO("MlpLstmPolicy")`` vs ``IOBCRecurrentPPO("MlpLstmPolicy", iobc_beta=0)`` on an
+  env with short episodes (the sb3-contrib time loop runs whenever a sequence holds an episode start);
+* ``relegsim_multiinput``: the same on ReLeGSim-Small-Level3 with ``MultiInputLstmPolicy`` (our CNN extractor);
+* ``iobc_overhead``: ``AutoregressiveLstmPolicy`` on ReLeGSim-Small-Level3 at β = 2 vs β = 0;
+* ``token_head``: the autoregressive decoder vs the flat multi-discrete head (both IOBC, β = 0), and the decoder's
+  share of a ``train()`` call's time;
+* buffer memory of image observations, ours vs stock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from typing import Any
+
+import numpy as np
+import torch as th
+
+SMALL_MLP = {"lstm_hidden_size": 64, "net_arch": [64]}
+
+
+def _steps_per_second(make: Any, steps: int) -> float:
+    model = make()
+    model.learn(model.n_steps * model.n_envs)  # warm-up: one rollout and one update
+    t = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    return steps / (time.perf_counter() - t)
+
+
+def _pair(make_a: Any, make_b: Any, steps: int, repeats: int) -> dict[str, float]:
+    a = max(_steps_per_second(make_a, steps) for _ in range(repeats))
+    b = max(_steps_per_second(make_b, steps) for _ in range(repeats))
+    return {"a_steps_per_s": a, "b_steps_per_s": b, "b_over_a": b / a}
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--steps", type=int, default=4096)
+    parser.add_argument("--repeats", type=int, default=2)
+    args = parser.parse_args(argv)
+    th.set_num_threads(1)
+
+    import relegsim_env  # noqa: F401
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_iobc import IOBCRecurrentPPO
+    from sb3_iobc.common.extractors import TokenObsExtractor
+    from tests.toy_envs import GuidedIdentityEnv
+
+    ppo = {"n_steps": 128, "batch_size": 256, "n_epochs": 4, "seed": 0, "verbose": 0}
+    out: dict[str, Any] = {}
+
+    def toy() -> Any:
+        return make_vec_env(GuidedIdentityEnv, n_envs=8, seed=0, env_kwargs={"episode_length": 16})
+
+    out["mlp_lstm"] = _pair(
+        lambda: RecurrentPPO("MlpLstmPolicy", toy(), policy_kwargs=SMALL_MLP, **ppo),
+        lambda: IOBCRecurrentPPO("MlpLstmPolicy", toy(), iobc_beta=0.0, policy_kwargs=SMALL_MLP, **ppo),
+        args.steps, args.repeats,
+    )  # fmt: skip
+
+    def level3() -> Any:
+        return make_vec_env("ReLeGSim-Small-Level3-v0", n_envs=4, seed=0)
+
+    multi = {"features_extractor_class": TokenObsExtractor, **SMALL_MLP}
+    small = {**ppo, "n_steps": 64, "batch_size": 128}
+    out["relegsim_multiinput"] = _pair(
+        lambda: RecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **small),
+        lambda: IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=multi, **small),
+        args.steps, args.repeats,
+    )  # fmt: skip
+    out["iobc_overhead"] = _pair(
+        lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=SMALL_MLP, **small),
+        lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=SMALL_MLP, **small),
+        args.steps, args.repeats,
+    )  # fmt: skip
+    out["token_head"] = _pair(
+        lambda: IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=multi, **small),
+        lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=SMALL_MLP, **small),
+        args.steps, args.repeats,
+    )  # fmt: skip
+
+    # The decoder's share of one train() call (forward passes of the teacher-forced decoder; backward not split).
+    model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=SMALL_MLP, **small)
+    model.learn(model.n_steps * model.n_envs)
+    decoder = model.policy.decoder
+    spent = [0.0]
+    original = decoder.evaluate
+
+    def timed(*a: Any, **kw: Any) -> Any:
+        t = time.perf_counter()
+        result = original(*a, **kw)
+        spent[0] += time.perf_counter() - t
+        return result
+
+    decoder.evaluate = timed  # type: ignore[method-assign]
+    t = time.perf_counter()
+    model.train()
+    total = time.perf_counter() - t
+    out["decoder_forward_share_of_train"] = spent[0] / total
+
+    stock = RecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **small)
+    ours = IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **small)
+    mem_stock = sum(v.nbytes for v in stock.rollout_buffer.observations.values())
+    mem_ours = sum(v.nbytes for v in ours.rollout_buffer.observations.values())
+    mem_ours += ours.rollout_buffer.guide_actions.nbytes + ours.rollout_buffer.has_guide.nbytes
+    out["buffer_bytes"] = {"stock": mem_stock, "ours_incl_guides": mem_ours, "ours_over_stock": mem_ours / mem_stock,
+                           "image_dtype_stock": str(stock.rollout_buffer.observations["image"].dtype)}  # fmt: skip
+    print(json.dumps(out, indent=1, default=lambda x: round(x, 3) if isinstance(x, float) else str(x)))
+    return out
+
+
+if __name__ == "__main__":
+    main()
