@@ -20,10 +20,9 @@ import json
 import time
 from typing import Any
 
-import numpy as np
 import torch as th
 
-SMALL_MLP = {"lstm_hidden_size": 64, "net_arch": [64]}
+SMALL_MLP: dict[str, Any] = {"lstm_hidden_size": 64, "net_arch": [64]}
 
 
 def _steps_per_second(make: Any, steps: int) -> float:
@@ -47,15 +46,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     th.set_num_threads(1)
 
-    import relegsim_env  # noqa: F401
     from sb3_contrib import RecurrentPPO
     from stable_baselines3.common.env_util import make_vec_env
 
+    import relegsim_env  # noqa: F401
     from sb3_iobc import IOBCRecurrentPPO
     from sb3_iobc.common.extractors import TokenObsExtractor
     from tests.toy_envs import GuidedIdentityEnv
 
-    ppo = {"n_steps": 128, "batch_size": 256, "n_epochs": 4, "seed": 0, "verbose": 0}
+    ppo: dict[str, Any] = {"n_steps": 128, "batch_size": 256, "n_epochs": 4, "seed": 0, "verbose": 0}
     out: dict[str, Any] = {}
 
     def toy() -> Any:
@@ -70,8 +69,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     def level3() -> Any:
         return make_vec_env("ReLeGSim-Small-Level3-v0", n_envs=4, seed=0)
 
-    multi = {"features_extractor_class": TokenObsExtractor, **SMALL_MLP}
-    small = {**ppo, "n_steps": 64, "batch_size": 128}
+    multi: dict[str, Any] = {"features_extractor_class": TokenObsExtractor, **SMALL_MLP}
+    small: dict[str, Any] = {**ppo, "n_steps": 64, "batch_size": 128}
     out["relegsim_multiinput"] = _pair(
         lambda: RecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **small),
         lambda: IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=multi, **small),
@@ -89,7 +88,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     )  # fmt: skip
 
     # The decoder's share of one train() call (forward passes of the teacher-forced decoder; backward not split).
-    model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=SMALL_MLP, **small)
+    model: Any = IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=SMALL_MLP, **small)
     model.learn(model.n_steps * model.n_envs)
     decoder = model.policy.decoder
     spent = [0.0]
@@ -101,14 +100,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         spent[0] += time.perf_counter() - t
         return result
 
-    decoder.evaluate = timed  # type: ignore[method-assign]
+    decoder.evaluate = timed
     t = time.perf_counter()
     model.train()
     total = time.perf_counter() - t
     out["decoder_forward_share_of_train"] = spent[0] / total
 
-    stock = RecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **small)
-    ours = IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **small)
+    stock: Any = RecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **small)
+    ours: Any = IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **small)
     mem_stock = sum(v.nbytes for v in stock.rollout_buffer.observations.values())
     mem_ours = sum(v.nbytes for v in ours.rollout_buffer.observations.values())
     mem_ours += ours.rollout_buffer.guide_actions.nbytes + ours.rollout_buffer.has_guide.nbytes

@@ -1,7 +1,7 @@
 """Write the docs pages that are generated from the code's own tables (levels, units, terrain, grammar).
 
-    python -m docs.gen_tables          # rewrite docs/levels.md and docs/grammar.md
-    python -m docs.gen_tables --check  # fail if they are out of date (the tests run this)
+python -m docs.gen_tables          # rewrite docs/levels.md and docs/grammar.md
+python -m docs.gen_tables --check  # fail if they are out of date (the tests run this)
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ def levels_page() -> str:
     out = [HEADER, "# Levels, units and terrain\n\n",
            "One table in `relegsim_env/core/levels.py` drives scenario generation, registration and this page.\n\n",
            "## Levels\n\n",
-           "| # | name | own force | defender (+ reinforcements) | fog | support | defender | max steps | win rule | guide | tier |\n",
+           "| # | name | own force | defender (+ reinforcements) | fog | support | defender | max steps "
+           "| win rule | guide | tier |\n",
            "|---:|---|---|---|---|---|---|---:|---|---|---|\n"]  # fmt: skip
     for lv in LEVELS:
         enemies = ", ".join(lv.enemies) or "-"
@@ -40,8 +41,15 @@ def levels_page() -> str:
     out += ["\n## Units\n\n", "| kind | strength | ammunition | speed | weapon range | sensor range | firepower |\n",
             "|---|---:|---:|---:|---:|---:|---:|\n"]  # fmt: skip
     for k in UNIT_KINDS.values():
-        out.append(f"| {k.name} | {k.strength:g} | {k.ammunition:g} | {k.speed:g} | {k.weapon_range:g} | {k.sensor_range:g} | {k.firepower:g} |\n")
-    out += ["\n## Support assets\n\n", "| asset | radius | damage | delay (steps) | reveals (steps) |\n", "|---|---:|---:|---:|---:|\n"]
+        out.append(
+            f"| {k.name} | {k.strength:g} | {k.ammunition:g} | {k.speed:g} | {k.weapon_range:g} | {k.sensor_range:g} "
+            f"| {k.firepower:g} |\n"
+        )
+    out += [
+        "\n## Support assets\n\n",
+        "| asset | radius | damage | delay (steps) | reveals (steps) |\n",
+        "|---|---:|---:|---:|---:|\n",
+    ]
     for s in SUPPORT_KINDS.values():
         out.append(f"| {s.name} | {s.radius} | {s.damage:g} | {s.delay} | {s.reveal_steps} |\n")
     out += ["\n## Terrain\n\n", "| code | field type | move cost | cover | concealment | line-of-sight block |\n",
@@ -51,7 +59,8 @@ def levels_page() -> str:
         out.append(f"| {f.code} | {f.name} | {cost} | {f.cover:g} | {f.concealment:g} | {f.los_block:g} |\n")
     out.append("\nHills also block sight by elevation; a line of sight is blocked once the obstruction along it reaches 1.\n")
     out += ["\n## Observation\n\n", f"Image planes (uint8, C x N x N): {', '.join(f'`{c}`' for c in IMAGE_CHANNELS)}.\n\n",
-            f"Vector: {VECTOR_SIZE} float32 values (time left, level, target centre, per own unit and per enemy slot, supports).\n"]  # fmt: skip
+            f"Vector: {VECTOR_SIZE} float32 values (time left, level, target centre, per own unit and per enemy "
+            "slot, supports).\n"]  # fmt: skip
     return "".join(out)
 
 
@@ -65,7 +74,10 @@ def grammar_page() -> str:
            "A sentence is padded with `<colon>` to its fixed length; a `<colon>` where a command could begin ends it.\n\n",
            "| state | tokens | next state | mask row |\n|---|---|---|---|\n"]  # fmt: skip
     for state, tokens, nxt in RULES:
-        out.append(f"| {STATE_NAMES[state]} | {' '.join(f'`{t}`' for t in tokens)} | {STATE_NAMES[nxt]} | {MASK_ROWS[STATE_ROW[state]]} |\n")
+        out.append(
+            f"| {STATE_NAMES[state]} | {' '.join(f'`{t}`' for t in tokens)} | {STATE_NAMES[nxt]} "
+            f"| {MASK_ROWS[STATE_ROW[state]]} |\n"
+        )
     out += ["\n## Commands\n\n```text\n", "own_entity OWN move x NUM y NUM\n", "own_entity OWN move left|right\n",
             "own_entity OWN attack enemy_entity ENEMY [left|right]\n", "own_entity OWN observe|scan|hide|recharge\n",
             "drop artillery|attack_helicopter|close_air_support|mines x NUM y NUM\n", "```\n\n",

@@ -370,7 +370,9 @@ class ReLeGSimEnv(gym.Env):
             d += math.hypot(dx, dy)
         return -d / len(alive) / self.map_size
 
-    def spatial_probe(self, obs: dict[str, np.ndarray], unit: int = 0, stride: int = 1) -> tuple[dict[str, np.ndarray], tuple[int, int]]:
+    def spatial_probe(
+        self, obs: dict[str, np.ndarray], unit: int = 0, stride: int = 1
+    ) -> tuple[dict[str, np.ndarray], tuple[int, int]]:
         """Copies of ``obs`` with own unit ``unit`` moved to every ``stride``-th cell (for value maps, paper §3.1).
 
         :return: the batch of observations (row-major over the probed cells) and the probe grid's shape
@@ -380,8 +382,8 @@ class ReLeGSimEnv(gym.Env):
         if not 0 <= unit < MAX_OWN_UNITS or obs["vector"][o] <= 0:
             raise ValueError(f"own unit {unit} is not alive in this observation")
         cells = np.arange(0, n, stride)
-        ys, xs = np.meshgrid(cells, cells, indexing="ij")
-        ys, xs = ys.ravel(), xs.ravel()
+        grid_y, grid_x = np.meshgrid(cells, cells, indexing="ij")
+        ys, xs = grid_y.ravel(), grid_x.ravel()
         k = len(xs)
         image = np.repeat(obs["image"][None], k, axis=0)
         vector = np.repeat(obs["vector"][None], k, axis=0)

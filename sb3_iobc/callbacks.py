@@ -72,15 +72,15 @@ class BetaScheduleCallback(BaseCallback):
     def _init_callback(self) -> None:
         if not hasattr(self.model, "iobc_beta"):
             raise TypeError(
-                f"BetaScheduleCallback needs a model with an iobc_beta attribute (IOBCRecurrentPPO), got {type(self.model).__name__}"
+                "BetaScheduleCallback needs a model with an iobc_beta attribute (IOBCRecurrentPPO), "
+                f"got {type(self.model).__name__}"
             )
 
     def current_beta(self) -> float:
+        model: Any = self.model
         initial = (
-            self.initial_beta
-            if self.initial_beta is not None
-            else float(getattr(self.model, "iobc_beta_initial", self.model.iobc_beta))
-        )  # type: ignore[attr-defined]
+            self.initial_beta if self.initial_beta is not None else float(getattr(model, "iobc_beta_initial", model.iobc_beta))
+        )
         return beta_at(self.model.num_timesteps, initial, self.final_beta, self.decay_steps, self.schedule)
 
     def _on_training_start(self) -> None:
@@ -261,7 +261,8 @@ class CurriculumCallback(BaseCallback):
             self.state["windows"][str(top)] = []
             if self.verbose:
                 print(
-                    f"Curriculum: level {top} won {self.promotion_threshold:.0%}+, unlocking level {top + 1} at {self.num_timesteps} steps"
+                    f"Curriculum: level {top} won {self.promotion_threshold:.0%}+, "
+                    f"unlocking level {top + 1} at {self.num_timesteps} steps"
                 )
             self._apply()
 

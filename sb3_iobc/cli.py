@@ -52,7 +52,18 @@ def load_model(path: str) -> Any:
 def cmd_train(args: argparse.Namespace, extra: list[str]) -> int:
     from sb3_iobc.train import main as zoo_train
 
-    argv = ["--algo", args.algo, "--env", args.env, "-tb", args.tensorboard_log, "-f", args.log_folder, "--seed", str(args.seed)]
+    argv = [
+        "--algo",
+        args.algo,
+        "--env",
+        args.env,
+        "-tb",
+        args.tensorboard_log,
+        "-f",
+        args.log_folder,
+        "--seed",
+        str(args.seed),
+    ]
     argv += ["--eval-freq", str(args.eval_freq)]
     if args.timesteps:
         argv += ["-n", str(args.timesteps)]
@@ -78,9 +89,12 @@ def evaluate_model(model: Any, levels: Sequence[int], episodes: int, scenario_se
         wins = 0
         for ep in range(episodes):
             obs, _ = env.reset(seed=seed + ep)
-            state, start, done, info = None, np.array([True]), False, {}
+            state, start, done = None, np.array([True]), False
+            info: dict[str, Any] = {}
             while not done:
-                action, state = model.predict({k: v[None] for k, v in obs.items()}, state=state, episode_start=start, deterministic=True)
+                action, state = model.predict(
+                    {k: v[None] for k, v in obs.items()}, state=state, episode_start=start, deterministic=True
+                )
                 obs, _, term, trunc, info = env.step(action[0])
                 start = np.array([False])
                 done = term or trunc
@@ -113,10 +127,13 @@ def cmd_watch(args: argparse.Namespace, extra: list[str]) -> int:
     if guide is not None:
         assert env.sim is not None
         guide.reset(env.sim)
-    frames, state, start, done, steps, info = [env.render_frame()], None, np.array([True]), False, 0, {}
+    frames, state, start, done, steps = [env.render_frame()], None, np.array([True]), False, 0
+    info: dict[str, Any] = {}
     while not done and steps < args.max_steps:
         if model is not None:
-            action, state = model.predict({k: v[None] for k, v in obs.items()}, state=state, episode_start=start, deterministic=True)
+            action, state = model.predict(
+                {k: v[None] for k, v in obs.items()}, state=state, episode_start=start, deterministic=True
+            )
             action = action[0]
         else:
             assert guide is not None and env.sim is not None

@@ -74,9 +74,9 @@ class RunSpec:
 
 def build(spec: RunSpec) -> tuple[Any, list[Any], Any]:
     """Model, callbacks and the curriculum callback of one run, from the zoo config plus the variant's overrides."""
-    import relegsim_env  # noqa: F401  (the entry point registers the envs)
     from stable_baselines3.common.env_util import make_vec_env
 
+    import relegsim_env  # noqa: F401  (the entry point registers the envs)
     from sb3_iobc.callbacks import BetaScheduleCallback, CurriculumCallback
 
     variant = VARIANTS[spec.variant]

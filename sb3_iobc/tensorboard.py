@@ -96,8 +96,17 @@ class DashboardCallback(BaseCallback):
     def _on_training_start(self) -> None:
         for writer in self._writers():
             writer.add_custom_scalars(LAYOUT)
-        hparams = {}
-        for key in ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "ent_coef", "iobc_beta_initial"):
+        hparams: dict[str, Any] = {}
+        for key in (
+            "learning_rate",
+            "n_steps",
+            "batch_size",
+            "n_epochs",
+            "gamma",
+            "gae_lambda",
+            "ent_coef",
+            "iobc_beta_initial",
+        ):
             value = getattr(self.model, key, None)
             if isinstance(value, int | float) and not isinstance(value, bool):
                 hparams[key] = value

@@ -109,15 +109,19 @@ def check_hyperparams(hyperparams: dict[str, Any], algo: str, where: str) -> dic
         if isinstance(out.get(key), str):
             raise ConfigError(f"{where}: {key} must be a bool or a mapping, not a string (strings are never eval'd)")
     for key in ("callback", "env_wrapper", "vec_env_wrapper"):
-        entries = out.get(key) or []
-        for entry in entries if isinstance(entries, list) else [entries]:
-            name = next(iter(entry)) if isinstance(entry, dict) else entry
-            if not isinstance(name, str) or (isinstance(entry, dict) and len(entry) != 1):
-                raise ConfigError(f"{where}: {key} entries must be 'dotted.Name' or {{dotted.Name: {{kwargs}}}}, got {entry!r}")
-            cls = resolve_name(name, f"{where}: {key}")
-            kwargs = entry[name] if isinstance(entry, dict) else {}
-            _check_kwargs(cls, kwargs or {}, f"{where}: {key} {name}")
+        _check_class_entries(out.get(key) or [], f"{where}: {key}")
     return out
+
+
+def _check_class_entries(entries: Any, where: str) -> None:
+    """``dotted.Name`` or ``{dotted.Name: {kwargs}}`` entries: allowed names with arguments they accept."""
+    for entry in entries if isinstance(entries, list) else [entries]:
+        name = next(iter(entry)) if isinstance(entry, dict) else entry
+        if not isinstance(name, str) or (isinstance(entry, dict) and len(entry) != 1):
+            raise ConfigError(f"{where}: entries must be 'dotted.Name' or {{dotted.Name: {{kwargs}}}}, got {entry!r}")
+        cls = resolve_name(name, where)
+        kwargs = entry[name] if isinstance(entry, dict) else {}
+        _check_kwargs(cls, kwargs or {}, f"{where} {name}")
 
 
 def _check_kwargs(cls: Any, kwargs: dict[str, Any], where: str) -> None:
@@ -166,7 +170,7 @@ _SavedConfigLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collec
 def load_saved_yaml(path: str | Path) -> Any:
     """Read a zoo-saved ``config.yml``/``args.yml`` without executing anything it contains."""
     with open(path) as f:
-        return yaml.load(f, Loader=_SavedConfigLoader)  # noqa: S506 - a SafeLoader subclass
+        return yaml.load(f, Loader=_SavedConfigLoader)
 
 
 def register_with_rl_zoo() -> None:
@@ -180,9 +184,8 @@ def register_with_rl_zoo() -> None:
     import relegsim_env  # noqa: F401  (registers the envs: the entry point is the one place that imports it)
 
     ALGOS.update(ALGO_NAMES)
-    rl_zoo3.ALGOS = ALGOS  # type: ignore[attr-defined]
-    rl_zoo3.train.ExperimentManager = CheckedExperimentManager  # type: ignore[attr-defined,misc]
-    rl_zoo3.enjoy.yaml = _SafeYaml  # type: ignore[attr-defined]
+    vars(rl_zoo3.train)["ExperimentManager"] = CheckedExperimentManager
+    vars(rl_zoo3.enjoy)["yaml"] = _SafeYaml
 
 
 class _SafeYaml:
@@ -193,8 +196,8 @@ class _SafeYaml:
     SafeLoader = yaml.SafeLoader
 
     @staticmethod
-    def load(stream: Any, Loader: Any = None) -> Any:  # noqa: N803 - the yaml API's name
-        return yaml.load(stream, Loader=_SavedConfigLoader)  # noqa: S506
+    def load(stream: Any, Loader: Any = None) -> Any:
+        return yaml.load(stream, Loader=_SavedConfigLoader)
 
     safe_load = staticmethod(yaml.safe_load)
     dump = staticmethod(yaml.dump)

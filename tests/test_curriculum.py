@@ -16,12 +16,12 @@ from tests.toy_envs import LevelWinEnv
 SMALL = {"lstm_hidden_size": 8, "net_arch": [8]}
 
 
-def _model(env=None):  # type: ignore[no-untyped-def]
+def _model(env=None):
     env = env or make_vec_env(LevelWinEnv, n_envs=2, seed=0)
     return RecurrentPPO("MlpLstmPolicy", env, n_steps=16, batch_size=32, n_epochs=1, policy_kwargs=SMALL, seed=0)
 
 
-def _callback(model, **kwargs) -> CurriculumCallback:  # type: ignore[no-untyped-def]
+def _callback(model, **kwargs) -> CurriculumCallback:
     cb = CurriculumCallback(**{"num_levels": 5, "initial_levels": 1, "window": 10, "min_episodes": 10, **kwargs})
     cb.init_callback(model)
     return cb
@@ -78,7 +78,7 @@ def test_every_env_receives_the_distribution(wrap: str) -> None:
     env.close()
 
 
-def test_resume_continues_at_the_same_level_and_distribution(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_resume_continues_at_the_same_level_and_distribution(tmp_path) -> None:
     stuck_at_3 = {"win_probs": (0.9, 0.9, 0.0, 0.0, 0.0)}
     model = _model(make_vec_env(LevelWinEnv, n_envs=2, seed=0, env_kwargs=stuck_at_3))
     model.learn(400, callback=CurriculumCallback(num_levels=5, initial_levels=1, window=10, min_episodes=10))

@@ -89,7 +89,7 @@ def test_random_token_sequences_never_raise(level: int, tokens: list[list[int]])
     env = ReLeGSimEnv(level=level, map_size=32, guided_levels=())
     env.reset(seed=level)
     for sentence in tokens:
-        obs, reward, term, trunc, info = env.step(np.array(sentence))
+        obs, reward, term, _trunc, info = env.step(np.array(sentence))
         assert env.observation_space.contains(obs)
         assert np.isfinite(reward) and info["invalid_commands"] >= 0
         if term:
@@ -98,7 +98,7 @@ def test_random_token_sequences_never_raise(level: int, tokens: list[list[int]])
 
 def test_grammar_breaking_commands_are_counted_and_skipped() -> None:
     env = ReLeGSimEnv(level=1, map_size=32, guided_levels=())
-    obs, _ = env.reset(seed=0)
+    _obs, _ = env.reset(seed=0)
     bad = env.language.from_text("own_entity 5 observe <colon> own_entity 0 move x 3 y 3 <colon> move")
     _, _, _, _, info = env.step(bad)
     assert info["invalid_commands"] == 2  # unit 5 does not exist; a dangling "move"
@@ -170,10 +170,10 @@ class _CheatingGuide:
     def __init__(self, language: Language) -> None:
         self.language = language
 
-    def reset(self, sim) -> None:  # type: ignore[no-untyped-def]
+    def reset(self, sim) -> None:
         pass
 
-    def act(self, sim):  # type: ignore[no-untyped-def]
+    def act(self, sim):
         return self.language.from_text("own_entity 0 attack enemy_entity 0")  # no enemy on level 1
 
 
@@ -220,7 +220,7 @@ def test_validation_and_operations_sets_are_fixed() -> None:
     assert {ops.reset(seed=i)[1]["level"] for i in range(10)} <= {11, 12}
 
 
-def test_user_terrain_raster(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_user_terrain_raster(tmp_path) -> None:
     field = np.full((24, 24), OPEN, dtype=np.int8)
     field[:, 12] = WATER
     field[5, 12] = 1

@@ -16,11 +16,11 @@ from tests.toy_envs import CombinationLockEnv, GuidedIdentityEnv
 SMALL = {"lstm_hidden_size": 32, "net_arch": [32]}
 
 
-def _identity_env(n_envs: int = 2, vec_env_cls=DummyVecEnv, **kwargs):  # type: ignore[no-untyped-def]
+def _identity_env(n_envs: int = 2, vec_env_cls=DummyVecEnv, **kwargs):
     return make_vec_env(GuidedIdentityEnv, n_envs=n_envs, seed=0, env_kwargs=kwargs, vec_env_cls=vec_env_cls)
 
 
-def _accuracy(model, env_kwargs: dict, steps: int = 300, first_steps_only: bool = False) -> float:  # type: ignore[no-untyped-def]
+def _accuracy(model, env_kwargs: dict, steps: int = 300, first_steps_only: bool = False) -> float:
     env = GuidedIdentityEnv(**env_kwargs)
     obs, _ = env.reset(seed=123)
     state, start, hits, total, t = None, np.array([True]), 0, 0, 0
@@ -58,7 +58,7 @@ def test_beta_zero_matches_recurrent_ppo() -> None:
 
 
 @pytest.mark.parametrize("vec_env_cls", [DummyVecEnv, SubprocVecEnv])
-def test_guide_channel_is_aligned(vec_env_cls) -> None:  # type: ignore[no-untyped-def]
+def test_guide_channel_is_aligned(vec_env_cls) -> None:
     """An exact guide teaches the mapping (first steps of episodes included); a guide one step late must not."""
     results = {}
     for shift in (0, 1):
@@ -125,12 +125,12 @@ def test_every_action_space_kind_learns_from_the_guide(kind: str) -> None:
 
 
 class _NoGuideEnv(GuidedIdentityEnv):
-    def _info(self):  # type: ignore[no-untyped-def]
+    def _info(self):
         return {}
 
 
 class _BadGuideEnv(GuidedIdentityEnv):
-    def _info(self):  # type: ignore[no-untyped-def]
+    def _info(self):
         return {"guide_action": 99}  # outside Discrete(4)
 
 
@@ -168,8 +168,10 @@ def test_beta_schedules() -> None:
         IOBCRecurrentPPO("MlpLstmPolicy", _identity_env(), iobc_beta=-1.0)
 
 
-def test_beta_resumes_after_save_and_load(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    model = IOBCRecurrentPPO("MlpLstmPolicy", _identity_env(), iobc_beta=2.0, n_steps=32, batch_size=32, n_epochs=1, policy_kwargs=SMALL)
+def test_beta_resumes_after_save_and_load(tmp_path) -> None:
+    model = IOBCRecurrentPPO(
+        "MlpLstmPolicy", _identity_env(), iobc_beta=2.0, n_steps=32, batch_size=32, n_epochs=1, policy_kwargs=SMALL
+    )
     model.learn(256, callback=BetaScheduleCallback(decay_steps=1000))
     assert model.iobc_beta == pytest.approx(beta_at(model.num_timesteps, 2.0, 0.0, 1000, "linear"))
     model.save(tmp_path / "m.zip")

@@ -10,7 +10,7 @@ import pytest
 from relegsim_env.core.levels import LEVELS, get_level
 from relegsim_env.core.scenario import Scenario, generate_scenario
 from relegsim_env.core.sim import HIDDEN, OBSERVING, DropCommand, Simulation, UnitCommand
-from relegsim_env.core.terrain import FOREST, OPEN, WATER, Terrain, generate_terrain, TerrainParams
+from relegsim_env.core.terrain import FOREST, OPEN, WATER, Terrain, TerrainParams, generate_terrain
 
 N = 32
 
@@ -36,7 +36,7 @@ def make_sim(
     return Simulation(scenario, np.random.default_rng(0))
 
 
-def run(sim: Simulation, steps: int, commands: list | None = None) -> None:  # type: ignore[type-arg]
+def run(sim: Simulation, steps: int, commands: list | None = None) -> None:
     if commands:
         sim.apply(commands)
     for _ in range(steps):
@@ -66,7 +66,9 @@ def test_every_generated_scenario_is_reachable(size: int) -> None:
 
 
 def test_generator_makes_the_promised_terrain() -> None:
-    t = generate_terrain(np.random.default_rng(0), 64, TerrainParams(forest=0.3, river=True, hills=0.1), roads=[((2, 2), (60, 60))])
+    t = generate_terrain(
+        np.random.default_rng(0), 64, TerrainParams(forest=0.3, river=True, hills=0.1), roads=[((2, 2), (60, 60))]
+    )
     assert (t.field == FOREST).mean() > 0.15 and (t.field == WATER).any()
     assert t.reachable_from(2, 2)[60, 60]  # the road bridges the river
 

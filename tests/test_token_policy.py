@@ -46,7 +46,7 @@ def test_sampled_sentences_pass_grammar_and_masks(mask: np.ndarray, seed: int) -
     tokens, _, _ = dec.sample(th.randn(batch, 8), obs_mask)
     for sentence in tokens.numpy():
         assert LANG.is_valid(sentence, mask), LANG.to_text(sentence)
-        commands, invalid = LANG.parse(sentence, mask)
+        _commands, invalid = LANG.parse(sentence, mask)
         assert invalid == 0
 
 
@@ -119,12 +119,12 @@ def test_ppo_update_with_zero_learning_rate_has_ratio_one() -> None:
     assert model.logger.name_to_value["iobc/invalid_guide_actions"] == 0
 
 
-def test_predict_and_save_load_keep_everything(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_predict_and_save_load_keep_everything(tmp_path) -> None:
     env = make_vec_env("ReLeGSim-Small-Level1-v0", n_envs=1, seed=0)
     model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, n_steps=8, batch_size=8, n_epochs=1, seed=0,
                              policy_kwargs={"lstm_hidden_size": 24, "decoder_hidden_dim": 40})  # fmt: skip
     obs = env.reset()
-    action, state = model.predict(obs, deterministic=True)
+    action, _state = model.predict(obs, deterministic=True)
     assert LANG.__class__(32, 16).is_valid(action[0], obs["token_mask"][0])
     model.policy.save(tmp_path / "policy.pt")
     policy = AutoregressiveLstmPolicy.load(tmp_path / "policy.pt")
@@ -138,15 +138,18 @@ def test_predict_and_save_load_keep_everything(tmp_path) -> None:  # type: ignor
 
 def test_policy_works_in_plain_recurrent_ppo() -> None:
     env = make_vec_env("ReLeGSim-Small-Level2-v0", n_envs=2, seed=0)
-    model = RecurrentPPO(AutoregressiveLstmPolicy, env, n_steps=16, batch_size=32, n_epochs=1, policy_kwargs={"lstm_hidden_size": 16})
+    model = RecurrentPPO(
+        AutoregressiveLstmPolicy, env, n_steps=16, batch_size=32, n_epochs=1, policy_kwargs={"lstm_hidden_size": 16}
+    )
     model.learn(32)
     assert np.isfinite(model.logger.name_to_value["train/loss"])
 
 
 TASK = {"n": 8, "length": 4}
+TINY = {"lstm_hidden_size": 32, "net_arch": [32]}
 
 
-def _exact_accuracy(model, episodes: int = 200) -> float:  # type: ignore[no-untyped-def]
+def _exact_accuracy(model, episodes: int = 200) -> float:
     env = TokenTargetEnv(**TASK)
     hits = 0
     for ep in range(episodes):
@@ -163,7 +166,7 @@ def test_token_task_iobc_learns_and_reward_alone_is_slower() -> None:
     for beta in (1.0, 0.0):
         env = make_vec_env(TokenTargetEnv, n_envs=4, seed=0, env_kwargs=TASK)
         model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, iobc_beta=beta, n_steps=32, batch_size=64, n_epochs=4,
-                                 learning_rate=3e-3, seed=0, policy_kwargs={"lstm_hidden_size": 32, "net_arch": [32]})  # fmt: skip
+                                 learning_rate=3e-3, seed=0, policy_kwargs=TINY)  # fmt: skip
         model.learn(1536)
         accuracy[beta] = _exact_accuracy(model)
     assert accuracy[1.0] >= 0.95, accuracy

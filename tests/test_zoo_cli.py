@@ -38,7 +38,7 @@ def test_every_yaml_entry_trains_through_the_zoo(tmp_path: Path, algo: str, env_
     assert _saved_model(tmp_path, algo, env_id).is_file()
 
 
-def _events(tmp: Path) -> list:  # type: ignore[type-arg]
+def _events(tmp: Path) -> list:
     from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
 
     events = []
@@ -99,8 +99,9 @@ def test_bad_configs_fail_with_clear_errors(tmp_path: Path, capsys: pytest.Captu
 
 
 def test_cli_evaluate_watch_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    import relegsim_env  # noqa: F401
     from stable_baselines3.common.env_util import make_vec_env
+
+    import relegsim_env  # noqa: F401
 
     model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", make_vec_env("ReLeGSim-Small-v0", n_envs=1), n_steps=8, batch_size=8)
     model.save(tmp_path / "m.zip")

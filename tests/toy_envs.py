@@ -20,7 +20,9 @@ class GuidedIdentityEnv(gym.Env):
     :param kind: ``"discrete"``, ``"multidiscrete"``, ``"box"`` or ``"multibinary"``
     """
 
-    def __init__(self, kind: str = "discrete", n: int = 4, episode_length: int = 7, shift: int = 0, rewarded: bool = False) -> None:
+    def __init__(
+        self, kind: str = "discrete", n: int = 4, episode_length: int = 7, shift: int = 0, rewarded: bool = False
+    ) -> None:
         self.kind, self.n, self.episode_length, self.shift, self.rewarded = kind, n, episode_length, shift, rewarded
         self.observation_space = spaces.Box(0.0, 1.0, (n,), dtype=np.float32)
         if kind == "discrete":
@@ -161,7 +163,9 @@ class TokenTargetEnv(gym.Env):
         mask[np.arange(self.length), (right + 1) % self.n] = 0  # one wrong token per position is masked out
         return {"vector": (np.arange(self.n) == self.target).astype(np.float32), "action_mask": mask.reshape(-1)}
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
         self.target = int(self.np_random.integers(self.n))
         return self._obs(), {"guide_action": self.sentence(self.target)}

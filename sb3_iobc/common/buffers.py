@@ -22,6 +22,7 @@ import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer, RecurrentRolloutBuffer
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
+from stable_baselines3.common.buffers import BaseBuffer
 from stable_baselines3.common.type_aliases import TensorDict
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -73,6 +74,7 @@ class _IOBCBufferMixin:
     generator_ready: bool
     pos: int
     full: bool
+    swap_and_flatten = staticmethod(BaseBuffer.swap_and_flatten)
 
     def _reset_guides(self) -> None:
         self.guide_actions = np.zeros((self.buffer_size, self.n_envs, self.action_dim), dtype=np.float32)
@@ -102,11 +104,11 @@ class _IOBCBufferMixin:
             self.__dict__[name] = self.__dict__[name].swapaxes(1, 2)
         if isinstance(self.observations, dict):
             for key, obs in self.observations.items():
-                self.observations[key] = self.swap_and_flatten(obs)  # type: ignore[attr-defined]
+                self.observations[key] = self.swap_and_flatten(obs)
         else:
-            self.observations = self.swap_and_flatten(self.observations)  # type: ignore[attr-defined]
+            self.observations = self.swap_and_flatten(self.observations)
         for name in (*_LSTM_TENSORS, *_FLAT_TENSORS):
-            self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])  # type: ignore[attr-defined]
+            self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])
         self.generator_ready = True
 
     def get(self, batch_size: int | None = None) -> Generator[IOBCRecurrentRolloutBufferSamples, None, None]:
@@ -120,11 +122,11 @@ class _IOBCBufferMixin:
         indices = np.concatenate((np.arange(split_index, total), np.arange(split_index)))
         env_change = np.zeros((self.buffer_size, self.n_envs))
         env_change[0, :] = 1.0
-        env_change = self.swap_and_flatten(env_change)  # type: ignore[attr-defined]
+        env_change = self.swap_and_flatten(env_change)
         for start in range(0, total, batch_size):
             yield self._get_samples(indices[start : start + batch_size], env_change)
 
-    def _get_samples(  # type: ignore[override]
+    def _get_samples(
         self, batch_inds: np.ndarray, env_change: np.ndarray, env: VecNormalize | None = None
     ) -> IOBCRecurrentRolloutBufferSamples:
         starts, index, valid = sequence_index(self.__dict__["episode_starts"][batch_inds], env_change[batch_inds])
@@ -176,7 +178,8 @@ class _IOBCBufferMixin:
         return {"guided_fraction": float(guided.mean()), "guide_agreement": float(agree.mean())}
 
 
-class IOBCRecurrentRolloutBuffer(_IOBCBufferMixin, RecurrentRolloutBuffer):
+# The mixin's get/_get_samples return IOBC samples (a superset of the parents' fields): mypy sees a type clash.
+class IOBCRecurrentRolloutBuffer(_IOBCBufferMixin, RecurrentRolloutBuffer):  # type: ignore[misc]
     """:class:`~sb3_contrib.common.recurrent.buffers.RecurrentRolloutBuffer` with guide actions (see module doc)."""
 
     def reset(self) -> None:
@@ -188,7 +191,7 @@ class IOBCRecurrentRolloutBuffer(_IOBCBufferMixin, RecurrentRolloutBuffer):
         super().add(*args, **kwargs)
 
 
-class IOBCRecurrentDictRolloutBuffer(_IOBCBufferMixin, RecurrentDictRolloutBuffer):
+class IOBCRecurrentDictRolloutBuffer(_IOBCBufferMixin, RecurrentDictRolloutBuffer):  # type: ignore[misc]
     """:class:`~sb3_contrib.common.recurrent.buffers.RecurrentDictRolloutBuffer` with guide actions."""
 
     def reset(self) -> None:

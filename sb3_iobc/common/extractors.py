@@ -85,5 +85,5 @@ class TokenObsExtractor(BaseFeaturesExtractor):
         super().__init__(observation_space, features_dim=total)
         self.extractors = nn.ModuleDict(encoders)
 
-    def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:  # type: ignore[override]
+    def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
         return th.cat([enc(observations[key]) for key, enc in self.extractors.items()], dim=1)

@@ -12,7 +12,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import torch as th
 from sb3_contrib.common.recurrent.policies import (
@@ -23,43 +23,56 @@ from sb3_contrib.common.recurrent.policies import (
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
 from torch import nn
 
+LSTMStates = tuple[th.Tensor, th.Tensor]
+
+
+def _pair(states: tuple[th.Tensor, ...]) -> LSTMStates:
+    return states[0], states[1]
+
 
 def process_sequence(
-    features: th.Tensor, lstm_states: tuple[th.Tensor, th.Tensor], episode_starts: th.Tensor, lstm: nn.LSTM
-) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+    features: th.Tensor, lstm_states: LSTMStates, episode_starts: th.Tensor, lstm: nn.LSTM
+) -> tuple[th.Tensor, LSTMStates]:
     """LSTM over padded sequences; one fused call when episode starts occur only at sequence starts."""
     n_seq = lstm_states[0].shape[1]
     starts = episode_starts.reshape((n_seq, -1)).swapaxes(0, 1)
     if starts.shape[0] > 1 and th.any(starts[1:] != 0.0):
-        return RecurrentActorCriticPolicy._process_sequence(features, lstm_states, episode_starts, lstm)
+        # sb3-contrib annotates the returned states as one Tensor; they are the (h, c) pair.
+        return RecurrentActorCriticPolicy._process_sequence(features, lstm_states, episode_starts, lstm)  # type: ignore[return-value]
     features_sequence = features.reshape((n_seq, -1, lstm.input_size)).swapaxes(0, 1)
     keep = (1.0 - starts[0]).view(1, n_seq, 1)
     output, states = lstm(features_sequence, (keep * lstm_states[0], keep * lstm_states[1]))
     return th.flatten(output.transpose(0, 1), start_dim=0, end_dim=1), states
 
 
-class IOBCPolicyMixin:
-    """Mixed into a :class:`~sb3_contrib.common.recurrent.policies.RecurrentActorCriticPolicy` subclass."""
+class IOBCRecurrentPolicy(RecurrentActorCriticPolicy):
+    """:class:`~sb3_contrib.common.recurrent.policies.RecurrentActorCriticPolicy` with the IOBC additions.
 
-    _process_sequence = staticmethod(process_sequence)
+    Listed first among the bases of the CNN / multi-input variants, so its methods win and the parents' ``__init__``
+    still runs (same parameters, same mathematics as sb3-contrib's policies).
+    """
 
-    def _latents(self, obs: Any, lstm_states: RNNStates, episode_starts: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Actor and critic latents for a batch of (padded) sequences; the parent's ``evaluate_actions`` up to the heads."""
-        features = self.extract_features(obs)  # type: ignore[attr-defined]
-        if self.share_features_extractor:  # type: ignore[attr-defined]
-            pi_features = vf_features = features
+    # The parent's forward/predict paths call self._process_sequence (annotated there with a single-Tensor state).
+    _process_sequence = staticmethod(process_sequence)  # type: ignore[assignment]
+
+    def _core(
+        self, obs: Any, lstm_states: RNNStates, episode_starts: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor, LSTMStates, LSTMStates]:
+        """Actor latent, critic latent and both new LSTM states: the parent's forward up to the heads."""
+        features = self.extract_features(obs)
+        if self.share_features_extractor:
+            pi_features = vf_features = cast(th.Tensor, features)
         else:
-            pi_features, vf_features = features
-        latent_pi, _ = self._process_sequence(pi_features, lstm_states.pi, episode_starts, self.lstm_actor)  # type: ignore[attr-defined]
-        if self.lstm_critic is not None:  # type: ignore[attr-defined]
-            latent_vf, _ = self._process_sequence(vf_features, lstm_states.vf, episode_starts, self.lstm_critic)  # type: ignore[attr-defined]
-        elif self.shared_lstm:  # type: ignore[attr-defined]
-            latent_vf = latent_pi.detach()
+            pi_features, vf_features = cast(tuple[th.Tensor, th.Tensor], features)
+        latent_pi, states_pi = process_sequence(pi_features, _pair(lstm_states.pi), episode_starts, self.lstm_actor)
+        if self.lstm_critic is not None:
+            latent_vf, states_vf = process_sequence(vf_features, _pair(lstm_states.vf), episode_starts, self.lstm_critic)
+        elif self.shared_lstm:
+            latent_vf, states_vf = latent_pi.detach(), (states_pi[0].detach(), states_pi[1].detach())
         else:
-            latent_vf = self.critic(vf_features)  # type: ignore[attr-defined]
-        latent_pi = self.mlp_extractor.forward_actor(latent_pi)  # type: ignore[attr-defined]
-        latent_vf = self.mlp_extractor.forward_critic(latent_vf)  # type: ignore[attr-defined]
-        return latent_pi, latent_vf
+            assert self.critic is not None
+            latent_vf, states_vf = self.critic(vf_features), states_pi
+        return self.mlp_extractor.forward_actor(latent_pi), self.mlp_extractor.forward_critic(latent_vf), states_pi, states_vf
 
     def evaluate_actions_with_guide(
         self,
@@ -70,38 +83,38 @@ class IOBCPolicyMixin:
         guide_actions: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor | None]:
         """``evaluate_actions`` plus ``log π(guide_actions | s)`` (``None`` when no guide actions are given)."""
-        latent_pi, latent_vf = self._latents(obs, lstm_states, episode_starts)
-        distribution = self._get_action_dist_from_latent(latent_pi)  # type: ignore[attr-defined]
+        latent_pi, latent_vf, _, _ = self._core(obs, lstm_states, episode_starts)
+        distribution = self._get_action_dist_from_latent(latent_pi)
         log_prob = distribution.log_prob(actions)
         guide_log_prob = distribution.log_prob(guide_actions) if guide_actions is not None else None
-        return self.value_net(latent_vf), log_prob, distribution.entropy(), guide_log_prob  # type: ignore[attr-defined]
+        return self.value_net(latent_vf), log_prob, distribution.entropy(), guide_log_prob
 
-    def evaluate_actions(
+    def evaluate_actions(  # type: ignore[override]  # sb3-contrib's signature (it extends ActorCriticPolicy's)
         self, obs: Any, actions: th.Tensor, lstm_states: RNNStates, episode_starts: th.Tensor
-    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         values, log_prob, entropy, _ = self.evaluate_actions_with_guide(obs, actions, lstm_states, episode_starts)
-        return values, log_prob, entropy
+        return values, log_prob, cast(th.Tensor, entropy)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()  # type: ignore[misc]
-        lstm = self.lstm_actor  # type: ignore[attr-defined]
+        data = super()._get_constructor_parameters()
+        lstm = self.lstm_actor
         data.update(
             lstm_hidden_size=lstm.hidden_size,
             n_lstm_layers=lstm.num_layers,
-            shared_lstm=self.shared_lstm,  # type: ignore[attr-defined]
-            enable_critic_lstm=self.enable_critic_lstm,  # type: ignore[attr-defined]
-            lstm_kwargs=self.lstm_kwargs,  # type: ignore[attr-defined]
+            shared_lstm=self.shared_lstm,
+            enable_critic_lstm=self.enable_critic_lstm,
+            lstm_kwargs=self.lstm_kwargs,
         )
         return data
 
 
-class MlpLstmPolicy(IOBCPolicyMixin, RecurrentActorCriticPolicy):
+class MlpLstmPolicy(IOBCRecurrentPolicy):
     """sb3-contrib's ``MlpLstmPolicy`` with the IOBC additions (same parameters, same mathematics)."""
 
 
-class CnnLstmPolicy(IOBCPolicyMixin, RecurrentActorCriticCnnPolicy):
+class CnnLstmPolicy(IOBCRecurrentPolicy, RecurrentActorCriticCnnPolicy):
     """sb3-contrib's ``CnnLstmPolicy`` with the IOBC additions."""
 
 
-class MultiInputLstmPolicy(IOBCPolicyMixin, RecurrentMultiInputActorCriticPolicy):
+class MultiInputLstmPolicy(IOBCRecurrentPolicy, RecurrentMultiInputActorCriticPolicy):
     """sb3-contrib's ``MultiInputLstmPolicy`` with the IOBC additions."""

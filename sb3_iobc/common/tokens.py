@@ -87,6 +87,11 @@ class TokenDecoder(nn.Module):
     :param hidden_dim: GRU hidden size
     """
 
+    transitions: th.Tensor
+    allowed: th.Tensor
+    mask_rows: th.Tensor
+    flat_mask_index: th.Tensor | None
+
     def __init__(self, latent_dim: int, grammar: GrammarSpec, embed_dim: int = 32, hidden_dim: int = 128) -> None:
         super().__init__()
         self.length = grammar.length

@@ -122,7 +122,7 @@ class IOBCRecurrentPPO(RecurrentPPO):
         """
         assert self.env is not None
         n = self.env.num_envs
-        action_dim = self.rollout_buffer.action_dim  # type: ignore[attr-defined]
+        action_dim = self.rollout_buffer.action_dim
         guides = np.zeros((n, action_dim), dtype=np.float32)
         flags = np.zeros(n, dtype=np.float32)
         reset_infos = self.env.unwrapped.reset_infos
@@ -217,15 +217,14 @@ class IOBCRecurrentPPO(RecurrentPPO):
     def _evaluate(
         self, data: IOBCRecurrentRolloutBufferSamples, actions: th.Tensor, guide_actions: th.Tensor | None
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor | None]:
-        evaluate = getattr(self.policy, "evaluate_actions_with_guide", None)
+        policy: Any = self.policy  # a RecurrentActorCriticPolicy (SB3 types it as the feed-forward base)
+        evaluate = getattr(policy, "evaluate_actions_with_guide", None)
         if evaluate is not None:
             return evaluate(data.observations, actions, data.lstm_states, data.episode_starts, guide_actions)
-        values, log_prob, entropy = self.policy.evaluate_actions(
-            data.observations, actions, data.lstm_states, data.episode_starts
-        )
+        values, log_prob, entropy = policy.evaluate_actions(data.observations, actions, data.lstm_states, data.episode_starts)
         guide_log_prob = None
         if guide_actions is not None:
-            _, guide_log_prob, _ = self.policy.evaluate_actions(
+            _, guide_log_prob, _ = policy.evaluate_actions(
                 data.observations, guide_actions, data.lstm_states, data.episode_starts
             )
         return values, log_prob, entropy, guide_log_prob

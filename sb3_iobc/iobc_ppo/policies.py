@@ -6,7 +6,6 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
@@ -14,11 +13,11 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from sb3_iobc.common.extractors import TokenObsExtractor
-from sb3_iobc.common.recurrent import CnnLstmPolicy, IOBCPolicyMixin, MlpLstmPolicy, MultiInputLstmPolicy
+from sb3_iobc.common.recurrent import CnnLstmPolicy, IOBCRecurrentPolicy, MlpLstmPolicy, MultiInputLstmPolicy, process_sequence
 from sb3_iobc.common.tokens import GrammarSpec, TokenDecoder, TokenSentenceDistribution
 
 
-class AutoregressiveLstmPolicy(IOBCPolicyMixin, RecurrentActorCriticPolicy):
+class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
     """Spatial encoder + vector MLP → LSTM core → autoregressive masked token decoder (paper §3.2-3.3, Fig. 3-4).
 
     The action is a ``MultiDiscrete`` sentence. With a ``token_grammar`` on the action space (see
@@ -90,28 +89,18 @@ class AutoregressiveLstmPolicy(IOBCPolicyMixin, RecurrentActorCriticPolicy):
         return data
 
     # ------------------------------------------------------------------ acting
-    def forward(
+    def forward(  # type: ignore[override]  # sb3-contrib's recurrent signature
         self, obs: Any, lstm_states: RNNStates, episode_starts: th.Tensor, deterministic: bool = False
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor, RNNStates]:
-        features = self.extract_features(obs)
-        pi_features, vf_features = (features, features) if self.share_features_extractor else features
-        latent_pi, states_pi = self._process_sequence(pi_features, lstm_states.pi, episode_starts, self.lstm_actor)
-        if self.lstm_critic is not None:
-            latent_vf, states_vf = self._process_sequence(vf_features, lstm_states.vf, episode_starts, self.lstm_critic)
-        elif self.shared_lstm:
-            latent_vf, states_vf = latent_pi.detach(), (states_pi[0].detach(), states_pi[1].detach())
-        else:
-            latent_vf, states_vf = self.critic(vf_features), states_pi
-        latent_pi = self.mlp_extractor.forward_actor(latent_pi)
-        values = self.value_net(self.mlp_extractor.forward_critic(latent_vf))
+        latent_pi, latent_vf, states_pi, states_vf = self._core(obs, lstm_states, episode_starts)
         actions, log_prob, _ = self.decoder.sample(latent_pi, self.decoder.observation_mask(obs), deterministic)
-        return actions, values, log_prob, RNNStates(states_pi, states_vf)
+        return actions, self.value_net(latent_vf), log_prob, RNNStates(states_pi, states_vf)
 
     def get_distribution(  # type: ignore[override]
         self, obs: Any, lstm_states: tuple[th.Tensor, th.Tensor], episode_starts: th.Tensor
     ) -> tuple[TokenSentenceDistribution, tuple[th.Tensor, ...]]:
         features = super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor)
-        latent_pi, states = self._process_sequence(features, lstm_states, episode_starts, self.lstm_actor)
+        latent_pi, states = process_sequence(features, lstm_states, episode_starts, self.lstm_actor)
         latent_pi = self.mlp_extractor.forward_actor(latent_pi)
         return TokenSentenceDistribution(self.decoder, latent_pi, self.decoder.observation_mask(obs)), states
 
@@ -123,7 +112,7 @@ class AutoregressiveLstmPolicy(IOBCPolicyMixin, RecurrentActorCriticPolicy):
         episode_starts: th.Tensor,
         guide_actions: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor | None]:
-        latent_pi, latent_vf = self._latents(obs, lstm_states, episode_starts)
+        latent_pi, latent_vf, _, _ = self._core(obs, lstm_states, episode_starts)
         mask = self.decoder.observation_mask(obs)
         log_prob, entropy = self.decoder.evaluate(latent_pi, mask, actions)
         guide_log_prob = None if guide_actions is None else self.decoder.evaluate(latent_pi, mask, guide_actions)[0]
