@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -247,22 +248,32 @@ class Terrain:
         raise ValueError(f"unsupported terrain file {path.name!r}: use a .npy of field codes or a .png")
 
 
-def grid_graph(cost: np.ndarray, diagonal: bool = True) -> csr_matrix:
-    """Undirected grid graph: an edge costs the mean of both cells' entry costs times the step length."""
-    n = cost.shape[0]
+@lru_cache(maxsize=8)
+def _grid_structure(n: int, diagonal: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """CSR layout of the ``n x n`` grid graph (both directions of every edge), built once per size."""
     idx = np.arange(n * n).reshape(n, n)
-    flat = cost.ravel()
-    rows, cols, weights = [], [], []
+    heads, tails, lengths = [], [], []
     steps = ((0, 1), (1, 0), (1, 1), (1, -1)) if diagonal else ((0, 1), (1, 0))
     for dy, dx in steps:
         a = idx[0 : n - dy, max(0, -dx) : n - max(0, dx)].ravel()
         b = idx[dy:n, max(0, dx) : n + min(0, dx)].ravel()
-        w = 0.5 * (flat[a] + flat[b]) * math.hypot(dy, dx)
-        ok = np.isfinite(w)
-        rows += [a[ok], b[ok]]
-        cols += [b[ok], a[ok]]
-        weights += [w[ok], w[ok]]
-    return csr_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))), shape=(n * n, n * n))
+        heads += [a, b]
+        tails += [b, a]
+        lengths += [np.full(a.size, math.hypot(dy, dx))] * 2
+    head, tail, length = np.concatenate(heads), np.concatenate(tails), np.concatenate(lengths)
+    order = np.lexsort((tail, head))
+    head, tail, length = head[order], tail[order], length[order]
+    indptr = np.searchsorted(head, np.arange(n * n + 1)).astype(np.int32)
+    return indptr, tail.astype(np.int32), head, tail, length
+
+
+def grid_graph(cost: np.ndarray, diagonal: bool = True) -> csr_matrix:
+    """Grid graph: an edge costs the mean of both cells' entry costs times the step length (inf: no passage)."""
+    n = cost.shape[0]
+    indptr, indices, head, tail, length = _grid_structure(n, diagonal)
+    flat = cost.ravel()
+    weights = 0.5 * (flat[head] + flat[tail]) * length
+    return csr_matrix((weights, indices, indptr), shape=(n * n, n * n))
 
 
 def _carve_road(field: np.ndarray, elevation: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> None:
