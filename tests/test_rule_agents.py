@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from rule_agents.evaluate import evaluate, main
@@ -38,3 +39,12 @@ def test_evaluate_command_line(capsys: pytest.CaptureFixture[str]) -> None:
         main(["--level", "13"])
     with pytest.raises(SystemExit):
         main(["--agents", "oracle"])
+
+
+@pytest.mark.slow
+def test_random_policy_win_rate_falls_with_level() -> None:
+    """Per-level difficulty is real: the random valid policy wins less on later blocks of levels."""
+    rates = {level: evaluate("random", level, 20, map_size=32).win_rate for level in range(1, 13)}
+    blocks = [np.mean([rates[k] for k in block]) for block in ((1, 2, 3), (4, 5, 6, 7, 8), (9, 10, 11, 12))]
+    assert blocks[0] > 0 and blocks[0] >= blocks[1] >= blocks[2], rates
+    assert blocks[2] <= 0.05, rates
