@@ -76,6 +76,14 @@ class _IOBCBufferMixin:
     full: bool
     swap_and_flatten = staticmethod(BaseBuffer.swap_and_flatten)
 
+    def reset(self) -> None:
+        super().reset()  # type: ignore[misc]  # the buffer class this is mixed into
+        self._reset_guides()
+
+    def add(self, *args: Any, **kwargs: Any) -> None:
+        self._store_guide()
+        super().add(*args, **kwargs)  # type: ignore[misc]
+
     def _reset_guides(self) -> None:
         self.guide_actions = np.zeros((self.buffer_size, self.n_envs, self.action_dim), dtype=np.float32)
         self.has_guide = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
@@ -182,22 +190,6 @@ class _IOBCBufferMixin:
 class IOBCRecurrentRolloutBuffer(_IOBCBufferMixin, RecurrentRolloutBuffer):  # type: ignore[misc]
     """:class:`~sb3_contrib.common.recurrent.buffers.RecurrentRolloutBuffer` with guide actions (see module doc)."""
 
-    def reset(self) -> None:
-        super().reset()
-        self._reset_guides()
-
-    def add(self, *args: Any, **kwargs: Any) -> None:
-        self._store_guide()
-        super().add(*args, **kwargs)
-
 
 class IOBCRecurrentDictRolloutBuffer(_IOBCBufferMixin, RecurrentDictRolloutBuffer):  # type: ignore[misc]
     """:class:`~sb3_contrib.common.recurrent.buffers.RecurrentDictRolloutBuffer` with guide actions."""
-
-    def reset(self) -> None:
-        super().reset()
-        self._reset_guides()
-
-    def add(self, *args: Any, **kwargs: Any) -> None:
-        self._store_guide()
-        super().add(*args, **kwargs)
