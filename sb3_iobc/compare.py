@@ -15,6 +15,7 @@ import csv
 import json
 import os
 import time
+import warnings
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -253,10 +254,11 @@ def plot(runs: list[dict[str, Any]], out: Path) -> None:
             if name not in by_variant:
                 continue
             grid, vals = _series(by_variant[name], key)
-            with np.errstate(all="ignore"):
-                med = np.nanmedian(vals, axis=0)
+            with warnings.catch_warnings():  # a level not played yet by any seed is an all-NaN column: not plotted
+                warnings.simplefilter("ignore", RuntimeWarning)
+                med, lo, hi = np.nanmedian(vals, axis=0), np.nanmin(vals, axis=0), np.nanmax(vals, axis=0)
             ax.plot(grid, med, color=colors.get(name), label=f"{name} (n={len(vals)})")
-            ax.fill_between(grid, np.nanmin(vals, axis=0), np.nanmax(vals, axis=0), color=colors.get(name), alpha=0.2)
+            ax.fill_between(grid, lo, hi, color=colors.get(name), alpha=0.2)
         ax.set_xlabel("environment steps")
         ax.set_ylabel(label)
         ax.legend()
