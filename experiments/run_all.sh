@@ -4,4 +4,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 $PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --out experiments/out/main
-$PY -m sb3_iobc.compare --timesteps 30000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low --out experiments/out/ablations
+$PY -m sb3_iobc.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
+  --out experiments/out/ablations

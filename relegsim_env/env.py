@@ -294,12 +294,6 @@ class ReLeGSimEnv(gym.Env):
             self.guide_invalid_total += 1
             info["guide_invalid"] = True
 
-    def guide_action(self) -> np.ndarray | None:
-        """The current guide's sentence for the current state (``None`` on unguided levels)."""
-        info: dict[str, Any] = {}
-        self._add_guide(info)
-        return info.get("guide_action")
-
     # ------------------------------------------------------------------ observation
     def _static_planes(self, scenario: Scenario) -> np.ndarray:
         t = scenario.terrain

@@ -111,12 +111,6 @@ class Vocabulary:
     def __getitem__(self, word: str) -> int:
         return self.index[word]
 
-    def number(self, value: int) -> int:
-        return int(value)
-
-    def is_number(self, token: int) -> bool:
-        return 0 <= token < self.map_size
-
 
 @dataclass
 class TokenGrammar:

@@ -166,9 +166,6 @@ class Simulation:
     def alive_own(self) -> list[Unit]:
         return [u for u in self.own if u.alive]
 
-    def alive_enemies(self) -> list[Unit]:
-        return [e for e in self.enemies if e.alive]
-
     def in_target(self, x: int, y: int) -> bool:
         x0, y0, x1, y1 = self.scenario.target
         return x0 <= x <= x1 and y0 <= y <= y1
