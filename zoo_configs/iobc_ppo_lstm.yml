@@ -27,6 +27,7 @@ cpu: &cpu
         initial_levels: 1
         window: 20
         min_episodes: 20
+        verbose: 1
     - sb3_iobc.tensorboard.DashboardCallback:
         eval_freq: 10000
 
