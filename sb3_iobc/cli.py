@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from sb3_iobc.common.acting import RecurrentActor
 
 
 class UsageError(Exception):
@@ -87,16 +87,14 @@ def evaluate_model(model: Any, levels: Sequence[int], episodes: int, scenario_se
     for level in levels:
         env = ReLeGSimEnv(level=level, map_size=size, scenario_set=scenario_set, guided_levels=())
         wins = 0
+        actor = RecurrentActor(model)
         for ep in range(episodes):
             obs, _ = env.reset(seed=seed + ep)
-            state, start, done = None, np.array([True]), False
+            actor.reset()
+            done = False
             info: dict[str, Any] = {}
             while not done:
-                action, state = model.predict(
-                    {k: v[None] for k, v in obs.items()}, state=state, episode_start=start, deterministic=True
-                )
-                obs, _, term, trunc, info = env.step(action[0])
-                start = np.array([False])
+                obs, _, term, trunc, info = env.step(actor(obs))
                 done = term or trunc
             wins += bool(info.get("is_success"))
         rates[level] = wins / episodes
@@ -127,19 +125,16 @@ def cmd_watch(args: argparse.Namespace, extra: list[str]) -> int:
     if guide is not None:
         assert env.sim is not None
         guide.reset(env.sim)
-    frames, state, start, done, steps = [env.render_frame()], None, np.array([True]), False, 0
+    actor = RecurrentActor(model) if model is not None else None
+    frames, done, steps = [env.render_frame()], False, 0
     info: dict[str, Any] = {}
     while not done and steps < args.max_steps:
-        if model is not None:
-            action, state = model.predict(
-                {k: v[None] for k, v in obs.items()}, state=state, episode_start=start, deterministic=True
-            )
-            action = action[0]
+        if actor is not None:
+            action = actor(obs)
         else:
             assert guide is not None and env.sim is not None
             action = guide.act(env.sim)
         obs, _, term, trunc, info = env.step(action)
-        start = np.array([False])
         done = term or trunc
         steps += 1
         frames.append(env.render_frame())

@@ -20,6 +20,8 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import HParam, Image, TensorBoardOutputFormat
 
+from sb3_iobc.common.acting import RecurrentActor
+
 NOT_TEXT = ("stdout", "log", "json", "csv")
 
 LAYOUT: dict[str, dict[str, list[Any]]] = {
@@ -152,12 +154,10 @@ class DashboardCallback(BaseCallback):
             heat = np.kron(heat, np.ones((scale, scale)))[:size, :size]
             self.logger.record("eval/value_map", Image(base.render_frame(overlay=heat), "HWC"), exclude=NOT_TEXT)
             self.logger.record("eval/value_range", hi - lo)
-        state, start, done, steps = None, np.array([True]), False, 0
+        actor = RecurrentActor(self.model, self.deterministic)
+        done, steps, info = False, 0, {}
         while not done and steps < self.max_episode_steps:
-            batch = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]
-            action, state = self.model.predict(batch, state=state, episode_start=start, deterministic=self.deterministic)
-            obs, _, term, trunc, info = env.step(action[0])
-            start = np.array([False])
+            obs, _, term, trunc, info = env.step(actor(obs))
             done = term or trunc
             steps += 1
         frames.append(base.render_frame())
