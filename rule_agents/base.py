@@ -17,9 +17,13 @@ class RuleAgent:
     env checks every sentence against the combined mask and refuses to forward one that breaks it.
 
     Subclasses implement :meth:`commands`; state that a subclass keeps must be reset in :meth:`reset`.
+    Orders persist in the simulation, so by default a guide only speaks when an order must change;
+    ``repeat_orders = True`` makes it re-issue its standing orders at every step instead.
 
     :param language: the env's language (vocabulary, sentence length, encoder)
     """
+
+    repeat_orders = False
 
     def __init__(self, language: Language) -> None:
         self.language = language
@@ -62,12 +66,15 @@ def area_slots(sim: Simulation, units: list[Unit]) -> dict[int, tuple[int, int]]
     return slots
 
 
-def move_orders(sim: Simulation, units: list[Unit]) -> list[Command]:
-    """``move`` commands that send each unit to its slot, only for units not already on their way."""
-    out: list[Command] = []
+def move_orders(sim: Simulation, units: list[Unit], repeat: bool = False) -> list[Command]:
+    """``move`` commands that send each unit to its slot: only for units not already on their way, or, with
+    ``repeat``, for every unit not yet there (farthest first), so the same state always gets the same sentence."""
+    out: list[tuple[float, Command]] = []
     for idx, (x, y) in area_slots(sim, units).items():
         u = sim.own[idx]
         goal = sim.terrain.nearest_passable(x, y)
-        if u.cell != goal and not (u.order == MOVE and u.order_args == goal):
-            out.append(UnitCommand(idx, "move", x=x, y=y))
-    return out
+        if u.cell != goal and (repeat or not (u.order == MOVE and u.order_args == goal)):
+            out.append((-float((u.x - x) ** 2 + (u.y - y) ** 2), UnitCommand(idx, "move", x=x, y=y)))
+    if repeat:
+        out.sort(key=lambda item: item[0])
+    return [cmd for _, cmd in out]

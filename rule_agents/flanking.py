@@ -44,7 +44,7 @@ class FlankingAttackAgent(RuleAgent):
             self.reset(sim)
         targets = {u.index: self._target(sim, u) for u in units}
         if all(t is None for t in targets.values()):
-            return move_orders(sim, units)
+            return move_orders(sim, units, self.repeat_orders)
         if not self.sides:
             for k, u in enumerate(sorted(units, key=lambda u: u.index)):
                 self.sides[u.index] = "left" if k % 2 == 0 else "right"
@@ -66,6 +66,6 @@ class FlankingAttackAgent(RuleAgent):
         if self.attacking:
             for u in units:
                 t = targets[u.index]
-                if t is not None and not (u.order == ATTACK and u.order_args[0] == t):
+                if t is not None and (self.repeat_orders or not (u.order == ATTACK and u.order_args[0] == t)):
                     out.append(UnitCommand(u.index, "attack", enemy=t))
         return out

@@ -16,4 +16,4 @@ class MoveToPositionAgent(RuleAgent):
     """
 
     def commands(self, sim: Simulation) -> list[Command]:
-        return move_orders(sim, sim.alive_own())
+        return move_orders(sim, sim.alive_own(), self.repeat_orders)

@@ -36,6 +36,7 @@ class Variant:
     :param beta: β override (None: the config's)
     :param decay_fraction: β decay length as a share of the run's budget (None: the config's ``decay_steps``)
     :param paper: what it stands for in the paper
+    :param env_kwargs: extra env arguments (e.g. other guides)
     """
 
     name: str
@@ -43,6 +44,7 @@ class Variant:
     beta: float | None = None
     decay_fraction: float | None = None
     paper: str = ""
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
 
 
 MAIN = (
@@ -55,7 +57,16 @@ ABLATIONS = (
     Variant("beta_high", "iobc_ppo_lstm", beta=4.0, decay_fraction=0.25, paper="β = 4, 20 M decay steps (Fig. 6, blue)"),
     Variant("beta_low", "iobc_ppo_lstm", beta=1.0, decay_fraction=0.25, paper="β = 1, 20 M decay steps (Fig. 6, black)"),
 )
-VARIANTS = {v.name: v for v in MAIN + ABLATIONS}
+REPEATING_GUIDES = {
+    1: "rule_agents:RepeatingMoveToPositionAgent",
+    2: "rule_agents:RepeatingMoveToPositionAgent",
+    3: "rule_agents:RepeatingFlankingAttackAgent",
+}
+EXTRA = (
+    Variant("iobc_repeating", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", REPEATING_GUIDES),),
+            paper="IOBC as above, with guides that re-issue their orders every step (not in the paper)"),
+)  # fmt: skip
+VARIANTS = {v.name: v for v in MAIN + ABLATIONS + EXTRA}
 
 
 @dataclass
@@ -83,7 +94,8 @@ def build(spec: RunSpec) -> tuple[Any, list[Any], Any]:
     variant = VARIANTS[spec.variant]
     hp = load_config(default_config_file(variant.algo), spec.env_id, variant.algo)
     hp = {**hp, **spec.extra}
-    env = make_vec_env(spec.env_id, n_envs=int(hp.pop("n_envs", 1)), seed=spec.seed, env_kwargs=hp.pop("env_kwargs", None))
+    env_kwargs = {**(hp.pop("env_kwargs", None) or {}), **dict(variant.env_kwargs)}
+    env = make_vec_env(spec.env_id, n_envs=int(hp.pop("n_envs", 1)), seed=spec.seed, env_kwargs=env_kwargs)
     callbacks = []
     for entry in hp.pop("callback", None) or []:
         name = next(iter(entry)) if isinstance(entry, dict) else entry
@@ -243,7 +255,8 @@ def plot(runs: list[dict[str, Any]], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colors = {"iobc": "tab:blue", "baseline": "tab:green", "decay_short": "tab:red", "decay_long": "tab:green",
+    colors = {"iobc": "tab:blue", "baseline": "tab:green", "iobc_repeating": "tab:purple",
+              "decay_short": "tab:red", "decay_long": "tab:green",
               "beta_high": "tab:blue", "beta_low": "black"}  # fmt: skip
     by_variant: dict[str, list[dict[str, Any]]] = {}
     for run in runs:
