@@ -43,7 +43,8 @@ class RuleAgent:
 def area_slots(sim: Simulation, units: list[Unit]) -> dict[int, tuple[int, int]]:
     """A distinct passable cell of the target area per unit, so units do not queue for the same cell.
 
-    Cells nearest to each unit are handed out greedily, nearest unit first; stable while units are alive.
+    Cells nearest to each unit are handed out greedily, the unit nearest to the centre first, from the current
+    positions (so a slot can change while the force moves).
     """
     x0, y0, x1, y1 = sim.scenario.target
     cx, cy = sim.scenario.target_center

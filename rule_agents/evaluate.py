@@ -20,11 +20,14 @@ from rule_agents.base import RuleAgent
 from rule_agents.flanking import FlankingAttackAgent
 from rule_agents.move_to_position import MoveToPositionAgent
 from rule_agents.random_agent import RandomValidAgent
+from rule_agents.repeating import RepeatingFlankingAttackAgent, RepeatingMoveToPositionAgent
 
 AGENTS: dict[str, Callable[[Language, int], RuleAgent]] = {
     "move": lambda lang, seed: MoveToPositionAgent(lang),
     "flank": lambda lang, seed: FlankingAttackAgent(lang),
     "random": lambda lang, seed: RandomValidAgent(lang, seed=seed),
+    "move-repeat": lambda lang, seed: RepeatingMoveToPositionAgent(lang),
+    "flank-repeat": lambda lang, seed: RepeatingFlankingAttackAgent(lang),
 }
 
 
@@ -66,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m rule_agents.evaluate", description=__doc__.split("\n")[0])
     parser.add_argument("--level", default="all", help=f"a level 1..{NUM_LEVELS} or 'all'")
     parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--agents", default="move,flank,random", help="comma-separated: move, flank, random")
+    parser.add_argument("--agents", default="move,flank,random", help=f"comma-separated, from: {', '.join(AGENTS)}")
     parser.add_argument("--map-size", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--markdown", action="store_true", help="print a markdown table (for the docs)")

@@ -10,7 +10,11 @@ from rule_agents.evaluate import evaluate, main
 EPISODES = 50  # seeded: the same 50 scenarios every run
 
 
-@pytest.mark.parametrize(("agent", "level", "at_least"), [("move", 1, 0.95), ("move", 2, 0.85), ("flank", 3, 0.6)])
+@pytest.mark.parametrize(
+    ("agent", "level", "at_least"),
+    [("move", 1, 0.95), ("move", 2, 0.85), ("flank", 3, 0.6), ("move-repeat", 1, 0.95), ("move-repeat", 2, 0.85),
+     ("flank-repeat", 3, 0.6)],
+)  # fmt: skip
 def test_guides_win_their_levels_far_above_random(agent: str, level: int, at_least: float) -> None:
     guide = evaluate(agent, level, EPISODES)
     random = evaluate("random", level, EPISODES)
@@ -20,13 +24,28 @@ def test_guides_win_their_levels_far_above_random(agent: str, level: int, at_lea
     assert random.invalid_commands == 0 and random.mask_violations == 0
 
 
+def test_repeating_guides_give_the_same_sentence_for_the_same_state() -> None:
+    from relegsim_env.env import ReLeGSimEnv
+    from rule_agents import MoveToPositionAgent, RepeatingMoveToPositionAgent
+
+    env = ReLeGSimEnv(level=1, map_size=32, guided_levels=())
+    env.reset(seed=3)
+    assert env.sim is not None
+    quiet, repeating = MoveToPositionAgent(env.language), RepeatingMoveToPositionAgent(env.language)
+    first = repeating.act(env.sim)
+    env.step(quiet.act(env.sim))  # the order now stands ...
+    assert env.language.to_text(quiet.act(env.sim)) == ""  # ... so the default guide falls silent,
+    assert env.language.to_text(repeating.act(env.sim)).startswith("own_entity")  # the repeating one names them again
+    assert env.language.to_text(first).startswith("own_entity")
+
+
 def test_flanking_beats_walking_in_on_level_3() -> None:
     assert evaluate("flank", 3, EPISODES).win_rate > evaluate("move", 3, EPISODES).win_rate + 0.4
 
 
 @pytest.mark.parametrize("level", range(4, 13))
 def test_guides_answer_valid_sentences_beyond_their_levels(level: int) -> None:
-    for agent in ("move", "flank"):
+    for agent in ("move", "flank", "move-repeat", "flank-repeat"):
         result = evaluate(agent, level, 2, map_size=32)
         assert result.invalid_commands == 0 and result.mask_violations == 0, result
 
