@@ -12,6 +12,7 @@ import yaml
 from sb3_iobc import IOBCRecurrentPPO
 from sb3_iobc.callbacks import beta_at
 from sb3_iobc.cli import main as cli
+from sb3_iobc.enjoy import main as enjoy
 from sb3_iobc.train import main as zoo_train
 from sb3_iobc.zoo import CONFIG_DIR, ConfigError, load_config, load_saved_yaml
 
@@ -69,6 +70,8 @@ def test_dashboards_and_resume(tmp_path: Path) -> None:
     assert set(before.curriculum_state["episodes"]) <= set(after.curriculum_state["episodes"])
     config = load_saved_yaml(next((tmp_path / "logs").rglob("config.yml")))
     assert dict(config)["policy"] == "AutoregressiveLstmPolicy"
+    # rl-zoo's enjoy on the saved run, its config.yml read with the safe loader
+    assert enjoy(["--env", "ReLeGSim-Small-v0", "-f", str(tmp_path / "logs"), "--no-render", "-n", "40"]) == 0
 
 
 def test_bad_configs_fail_with_clear_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
