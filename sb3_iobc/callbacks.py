@@ -7,7 +7,6 @@ Both keep their state ON THE MODEL (``model.iobc_beta*``, ``model.curriculum_sta
 from __future__ import annotations
 
 import math
-from collections import deque
 from typing import Any
 
 import numpy as np
@@ -188,7 +187,6 @@ class CurriculumCallback(BaseCallback):
         self.guided_share = guided_share
         self.level_key = level_key
         self.success_key = success_key
-        self.windows: dict[int, deque[float]] = {}
 
     # ------------------------------------------------------------------ state on the model
     @property
@@ -198,6 +196,11 @@ class CurriculumCallback(BaseCallback):
     @property
     def max_level(self) -> int:
         return int(self.state["max_level"])
+
+    @property
+    def windows(self) -> dict[int, list[float]]:
+        """The recent outcomes per level (the lists in ``model.curriculum_state``, oldest first)."""
+        return {int(k): v for k, v in self.state["windows"].items()}
 
     def _init_callback(self) -> None:
         state = getattr(self.model, "curriculum_state", None)
@@ -209,7 +212,6 @@ class CurriculumCallback(BaseCallback):
                 "reached_at": {str(k): 0 for k in range(1, self.initial_levels + 1)},
             }
             self.model.curriculum_state = state  # type: ignore[attr-defined]
-        self.windows = {int(k): deque(v, maxlen=self.window) for k, v in state["windows"].items()}
 
     def probabilities(self) -> np.ndarray:
         return level_weights(self.max_level, self.sampling, self.guided_levels, self.guided_share, self.num_levels)
@@ -242,23 +244,20 @@ class CurriculumCallback(BaseCallback):
         """Count one finished episode, and promote if the highest unlocked level has reached the threshold."""
         if not 1 <= level <= self.num_levels:
             return
-        win_window = self.windows.setdefault(level, deque(maxlen=self.window))
-        win_window.append(float(won))
-        self.state["windows"][str(level)] = list(win_window)
+        window = self.state["windows"].setdefault(str(level), [])
+        window.append(float(won))
+        del window[: -self.window]
         self.state["episodes"][str(level)] = int(self.state["episodes"].get(str(level), 0)) + 1
         top = self.max_level
-        top_window = self.windows.get(top)
         if (
             level == top
             and top < self.num_levels
-            and top_window is not None
-            and len(top_window) >= self.min_episodes
-            and float(np.mean(top_window)) >= self.promotion_threshold
+            and len(window) >= self.min_episodes
+            and float(np.mean(window)) >= self.promotion_threshold
         ):
             self.state["max_level"] = top + 1
             self.state["reached_at"][str(top + 1)] = int(self.num_timesteps)
-            top_window.clear()  # stale wins must not promote twice
-            self.state["windows"][str(top)] = []
+            window.clear()  # stale wins must not promote twice
             if self.verbose:
                 print(
                     f"Curriculum: level {top} won {self.promotion_threshold:.0%}+, "
