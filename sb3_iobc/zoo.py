@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from rl_zoo3.exp_manager import ExperimentManager
 from sb3_contrib import RecurrentPPO
 
 from sb3_iobc.iobc_ppo import IOBCRecurrentPPO
@@ -203,13 +204,7 @@ class _SafeYaml:
     dump = staticmethod(yaml.dump)
 
 
-def _experiment_manager_base() -> type:
-    from rl_zoo3.exp_manager import ExperimentManager
-
-    return ExperimentManager
-
-
-class CheckedExperimentManager(_experiment_manager_base()):  # type: ignore[misc]
+class CheckedExperimentManager(ExperimentManager):
     """rl_zoo3's ExperimentManager with checked hyperparameters and a resume that keeps counting steps."""
 
     def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
