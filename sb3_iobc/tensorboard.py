@@ -51,7 +51,7 @@ def value_map(policy: Any, env: Any, obs: dict[str, np.ndarray], unit: int = 0, 
     Evaluated at the start of an episode (zero LSTM state), in chunks so memory stays small.
     """
     batch, shape = env.unwrapped.spatial_probe(obs, unit=unit, stride=stride)
-    n = len(next(iter(batch.values()))) if isinstance(batch, dict) else len(batch)
+    n = len(next(iter(batch.values())))
     values = []
     hidden = policy.lstm_actor.hidden_size
     layers = policy.lstm_actor.num_layers
