@@ -65,6 +65,10 @@ REPEATING_GUIDES = {
 EXTRA = (
     Variant("iobc_repeating", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", REPEATING_GUIDES),),
             paper="IOBC as above, with guides that re-issue their orders every step (not in the paper)"),
+    Variant("beta_small", "iobc_ppo_lstm", beta=0.25, decay_fraction=0.5,
+            paper="IOBC with beta = 0.25 decayed over half the budget (not in the paper)"),
+    Variant("beta_half", "iobc_ppo_lstm", beta=0.5, decay_fraction=0.5,
+            paper="IOBC with beta = 0.5 decayed over half the budget (not in the paper)"),
 )  # fmt: skip
 VARIANTS = {v.name: v for v in MAIN + ABLATIONS + EXTRA}
 
