@@ -2,16 +2,22 @@
 
 from rule_agents.base import RuleAgent
 from rule_agents.flanking import FlankingAttackAgent
-from rule_agents.move_to_position import MoveToPositionAgent
+from rule_agents.move_to_position import MoveToCenterAgent, MoveToPositionAgent
 from rule_agents.random_agent import RandomValidAgent
-from rule_agents.repeating import RepeatingFlankingAttackAgent, RepeatingMoveToPositionAgent
+from rule_agents.repeating import (
+    RepeatingFlankingAttackAgent,
+    RepeatingMoveToCenterAgent,
+    RepeatingMoveToPositionAgent,
+)
 from rule_agents.version import __version__
 
 __all__ = [
     "FlankingAttackAgent",
+    "MoveToCenterAgent",
     "MoveToPositionAgent",
     "RandomValidAgent",
     "RepeatingFlankingAttackAgent",
+    "RepeatingMoveToCenterAgent",
     "RepeatingMoveToPositionAgent",
     "RuleAgent",
     "__version__",

@@ -67,11 +67,14 @@ def area_slots(sim: Simulation, units: list[Unit]) -> dict[int, tuple[int, int]]
     return slots
 
 
-def move_orders(sim: Simulation, units: list[Unit], repeat: bool = False) -> list[Command]:
-    """``move`` commands that send each unit to its slot: only for units not already on their way, or, with
-    ``repeat``, for every unit not yet there (farthest first), so the same state always gets the same sentence."""
+def move_orders(
+    sim: Simulation, units: list[Unit], repeat: bool = False, slots: dict[int, tuple[int, int]] | None = None
+) -> list[Command]:
+    """``move`` commands that send each unit to its slot (default :func:`area_slots`): only for units not already on
+    their way, or, with ``repeat``, for every unit not yet there (farthest first), so the same state always gets the
+    same sentence."""
     out: list[tuple[float, Command]] = []
-    for idx, (x, y) in area_slots(sim, units).items():
+    for idx, (x, y) in (area_slots(sim, units) if slots is None else slots).items():
         u = sim.own[idx]
         goal = sim.terrain.nearest_passable(x, y)
         if u.cell != goal and (repeat or not (u.order == MOVE and u.order_args == goal)):

@@ -17,3 +17,17 @@ class MoveToPositionAgent(RuleAgent):
 
     def commands(self, sim: Simulation) -> list[Command]:
         return move_orders(sim, sim.alive_own(), self.repeat_orders)
+
+
+class MoveToCenterAgent(RuleAgent):
+    """Sends every living unit to the target area's centre; units that find it taken stop beside it, still inside.
+
+    A coarser guide than :class:`MoveToPositionAgent` for behavior cloning: the coordinates it names are the same for
+    every unit and read straight off the observation (the vector carries the target centre), where distinct slots
+    depend on all units' positions. Speaks only when an order must change, like the other guides.
+    """
+
+    def commands(self, sim: Simulation) -> list[Command]:
+        units = sim.alive_own()
+        centre = sim.scenario.target_center
+        return move_orders(sim, units, self.repeat_orders, slots={u.index: centre for u in units})

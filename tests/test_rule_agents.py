@@ -13,7 +13,7 @@ EPISODES = 50  # seeded: the same 50 scenarios every run
 @pytest.mark.parametrize(
     ("agent", "level", "at_least"),
     [("move", 1, 0.95), ("move", 2, 0.85), ("flank", 3, 0.6), ("move-repeat", 1, 0.95), ("move-repeat", 2, 0.85),
-     ("flank-repeat", 3, 0.6)],
+     ("flank-repeat", 3, 0.6), ("move-centre", 1, 0.95), ("move-centre", 2, 0.85), ("move-centre-repeat", 2, 0.85)],
 )  # fmt: skip
 def test_guides_win_their_levels_far_above_random(agent: str, level: int, at_least: float) -> None:
     guide = evaluate(agent, level, EPISODES)
@@ -39,13 +39,27 @@ def test_repeating_guides_give_the_same_sentence_for_the_same_state() -> None:
     assert env.language.to_text(first).startswith("own_entity")
 
 
+def test_centre_guide_names_the_target_centre_for_every_unit() -> None:
+    from relegsim_env.env import ReLeGSimEnv
+    from rule_agents import MoveToCenterAgent
+
+    env = ReLeGSimEnv(level=2, map_size=32, guided_levels=())
+    env.reset(seed=5)
+    assert env.sim is not None
+    cx, cy = env.sim.scenario.target_center
+    text = env.language.to_text(MoveToCenterAgent(env.language).act(env.sim))
+    commands = [c.strip() for c in text.split("<colon>") if c.strip()]
+    assert len(commands) == 2  # three units, two commands fit into one sentence; the third follows next step
+    assert all(c.endswith(f"move x {cx} y {cy}") for c in commands), text
+
+
 def test_flanking_beats_walking_in_on_level_3() -> None:
     assert evaluate("flank", 3, EPISODES).win_rate > evaluate("move", 3, EPISODES).win_rate + 0.4
 
 
 @pytest.mark.parametrize("level", range(4, 13))
 def test_guides_answer_valid_sentences_beyond_their_levels(level: int) -> None:
-    for agent in ("move", "flank", "move-repeat", "flank-repeat"):
+    for agent in ("move", "flank", "move-repeat", "flank-repeat", "move-centre", "move-centre-repeat"):
         result = evaluate(agent, level, 2, map_size=32)
         assert result.invalid_commands == 0 and result.mask_violations == 0, result
 
