@@ -2,11 +2,15 @@
 
     python -m benchmarks.train_speed [--steps 4096] [--repeats 2]
 
-Rows (each an A/B pair measured alternately, best of ``--repeats``):
+Rows (each an A/B pair measured alternately, best of ``--repeats``; ``--rows`` picks some):
 
-* ``mlp_lstm``: stock ``RecurrentPPO("MlpLstmPolicy")`` vs ``IOBCRecurrentPPO("MlpLstmPolicy", iobc_beta=0)`` on an
-  env with short episodes (the sb3-contrib time loop runs whenever a sequence holds an episode start);
-* ``relegsim_multiinput``: the same on ReLeGSim-Small-Level3 with ``MultiInputLstmPolicy`` (our CNN extractor);
+* ``mlp_lstm_len{16,64,128,256}``: stock ``RecurrentPPO("MlpLstmPolicy")`` vs
+  ``IOBCRecurrentPPO("MlpLstmPolicy", iobc_beta=0)`` with RecurrentPPO's default hyperparameters (n_steps 128,
+  batch 128, 10 epochs), 8 envs, on a cheap env whose episodes last 16 to 256 steps (ReLeGSim's levels run 80 to
+  several hundred). The sb3-contrib time loop runs over the padded sequence length whenever a minibatch holds an
+  episode start, so its cost grows with the episode length; ours is one fused LSTM call;
+* ``relegsim_multiinput``: the same on ReLeGSim-Small-Level3 with ``MultiInputLstmPolicy`` (our CNN extractor),
+  where the env and the CNN take most of the time;
 * ``iobc_overhead``: ``AutoregressiveLstmPolicy`` on ReLeGSim-Small-Level3 at β = 2 vs β = 0;
 * ``token_head``: the autoregressive decoder vs the flat multi-discrete head (both IOBC, β = 0), and the decoder's
   share of a ``train()`` call's time;
@@ -23,6 +27,7 @@ from typing import Any
 import torch as th
 
 SMALL_MLP: dict[str, Any] = {"lstm_hidden_size": 64, "net_arch": [64]}
+ROWS = ("mlp_lstm", "relegsim_multiinput", "iobc_overhead", "token_head", "decoder_share", "buffer_bytes")
 
 
 def _steps_per_second(make: Any, steps: int) -> float:
@@ -34,8 +39,12 @@ def _steps_per_second(make: Any, steps: int) -> float:
 
 
 def _pair(make_a: Any, make_b: Any, steps: int, repeats: int) -> dict[str, float]:
-    a = max(_steps_per_second(make_a, steps) for _ in range(repeats))
-    b = max(_steps_per_second(make_b, steps) for _ in range(repeats))
+    """Best of ``repeats`` for A and for B, measured alternately (A B A B ...) so a load change hits both."""
+    a_rates, b_rates = [], []
+    for _ in range(repeats):
+        a_rates.append(_steps_per_second(make_a, steps))
+        b_rates.append(_steps_per_second(make_b, steps))
+    a, b = max(a_rates), max(b_rates)
     return {"a_steps_per_s": a, "b_steps_per_s": b, "b_over_a": b / a}
 
 
@@ -43,6 +52,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=4096)
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--episode-lengths", type=int, nargs="+", default=[16, 64, 128, 256])
+    parser.add_argument("--rows", nargs="+", default=list(ROWS), choices=ROWS)
     args = parser.parse_args(argv)
     th.set_num_threads(1)
 
@@ -54,38 +65,54 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     from sb3_iobc.common.extractors import TokenObsExtractor
     from tests.toy_envs import GuidedIdentityEnv
 
-    ppo: dict[str, Any] = {"n_steps": 128, "batch_size": 256, "n_epochs": 4, "seed": 0, "verbose": 0}
+    # RecurrentPPO's own defaults (n_steps 128, batch_size 128, n_epochs 10): nothing tuned for either side.
+    ppo: dict[str, Any] = {"seed": 0, "verbose": 0}
     out: dict[str, Any] = {}
 
-    def toy() -> Any:
-        return make_vec_env(GuidedIdentityEnv, n_envs=8, seed=0, env_kwargs={"episode_length": 16})
+    def toy(length: int) -> Any:
+        return make_vec_env(GuidedIdentityEnv, n_envs=8, seed=0, env_kwargs={"episode_length": length})
 
-    out["mlp_lstm"] = _pair(
-        lambda: RecurrentPPO("MlpLstmPolicy", toy(), policy_kwargs=SMALL_MLP, **ppo),
-        lambda: IOBCRecurrentPPO("MlpLstmPolicy", toy(), iobc_beta=0.0, policy_kwargs=SMALL_MLP, **ppo),
-        args.steps, args.repeats,
-    )  # fmt: skip
+    for length in args.episode_lengths if "mlp_lstm" in args.rows else ():
+        out[f"mlp_lstm_len{length}"] = _pair(
+            lambda n=length: RecurrentPPO("MlpLstmPolicy", toy(n), policy_kwargs=SMALL_MLP, **ppo),
+            lambda n=length: IOBCRecurrentPPO("MlpLstmPolicy", toy(n), iobc_beta=0.0, policy_kwargs=SMALL_MLP, **ppo),
+            args.steps, args.repeats,
+        )  # fmt: skip
 
     def level3() -> Any:
         return make_vec_env("ReLeGSim-Small-Level3-v0", n_envs=4, seed=0)
 
     multi: dict[str, Any] = {"features_extractor_class": TokenObsExtractor, **SMALL_MLP}
-    small: dict[str, Any] = {**ppo, "n_steps": 64, "batch_size": 128}
-    out["relegsim_multiinput"] = _pair(
-        lambda: RecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **small),
-        lambda: IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=multi, **small),
-        args.steps, args.repeats,
-    )  # fmt: skip
-    out["iobc_overhead"] = _pair(
-        lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=SMALL_MLP, **small),
-        lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=SMALL_MLP, **small),
-        args.steps, args.repeats,
-    )  # fmt: skip
-    out["token_head"] = _pair(
-        lambda: IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=multi, **small),
-        lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=SMALL_MLP, **small),
-        args.steps, args.repeats,
-    )  # fmt: skip
+    if "relegsim_multiinput" in args.rows:
+        out["relegsim_multiinput"] = _pair(
+            lambda: RecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **ppo),
+            lambda: IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=multi, **ppo),
+            args.steps, args.repeats,
+        )  # fmt: skip
+    # The project's CPU configuration (zoo_configs/*.yml: n_steps 64, batch 128, 4 epochs) for the remaining rows.
+    small: dict[str, Any] = {**ppo, "n_steps": 64, "batch_size": 128, "n_epochs": 4}
+    if "iobc_overhead" in args.rows:
+        out["iobc_overhead"] = _pair(
+            lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=SMALL_MLP, **small),
+            lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=SMALL_MLP, **small),
+            args.steps, args.repeats,
+        )  # fmt: skip
+    if "token_head" in args.rows:
+        out["token_head"] = _pair(
+            lambda: IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=multi, **small),
+            lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=SMALL_MLP, **small),
+            args.steps, args.repeats,
+        )  # fmt: skip
+    if "decoder_share" in args.rows:
+        out["decoder_forward_share_of_train"] = _decoder_share(level3, small)
+    if "buffer_bytes" in args.rows:
+        out["buffer_bytes"] = _buffer_bytes(level3, multi, small)
+    print(json.dumps(out, indent=1, default=lambda x: round(x, 3) if isinstance(x, float) else str(x)))
+    return out
+
+
+def _decoder_share(level3: Any, small: dict[str, Any]) -> float:
+    from sb3_iobc import IOBCRecurrentPPO
 
     # The decoder's share of one train() call (forward passes of the teacher-forced decoder; backward not split).
     model: Any = IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=SMALL_MLP, **small)
@@ -104,17 +131,21 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     t = time.perf_counter()
     model.train()
     total = time.perf_counter() - t
-    out["decoder_forward_share_of_train"] = spent[0] / total
+    return spent[0] / total
+
+
+def _buffer_bytes(level3: Any, multi: dict[str, Any], small: dict[str, Any]) -> dict[str, Any]:
+    from sb3_contrib import RecurrentPPO
+
+    from sb3_iobc import IOBCRecurrentPPO
 
     stock: Any = RecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **small)
     ours: Any = IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **small)
     mem_stock = sum(v.nbytes for v in stock.rollout_buffer.observations.values())
     mem_ours = sum(v.nbytes for v in ours.rollout_buffer.observations.values())
     mem_ours += ours.rollout_buffer.guide_actions.nbytes + ours.rollout_buffer.has_guide.nbytes
-    out["buffer_bytes"] = {"stock": mem_stock, "ours_incl_guides": mem_ours, "ours_over_stock": mem_ours / mem_stock,
-                           "image_dtype_stock": str(stock.rollout_buffer.observations["image"].dtype)}  # fmt: skip
-    print(json.dumps(out, indent=1, default=lambda x: round(x, 3) if isinstance(x, float) else str(x)))
-    return out
+    return {"stock": mem_stock, "ours_incl_guides": mem_ours, "ours_over_stock": mem_ours / mem_stock,
+            "image_dtype_stock": str(stock.rollout_buffer.observations["image"].dtype)}  # fmt: skip
 
 
 if __name__ == "__main__":
