@@ -1,0 +1,97 @@
+"""How fast does IOBC clone a guide on one fixed level? β held constant, no curriculum, no decay.
+
+    python experiments/bc_plateau.py --level 2 --steps 8000 [--guide rule_agents:MoveToCenterAgent] \
+        [--hp '{"n_epochs": 10}'] --out experiments/out/bc_plateau
+
+Trains ``IOBCRecurrentPPO`` with the CPU hyperparameters of ``zoo_configs/iobc_ppo_lstm.yml`` (4 envs, n_steps 64,
+batch 128, 4 epochs, lr 1e-3) on ``ReLeGSim-Small-Level{N}-v0`` and records, after every update, the mean
+behavior-cloning loss (the guide sentence's negative log-likelihood, nats), the share of guided steps where the
+agent's own sentence equals the guide's, and the win rate of the last 20 episodes. Writes one JSON per run, and
+the model (for ``experiments/bc_diagnosis.py``, which splits the loss by sentence position).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+
+import relegsim_env  # noqa: F401  (registers the envs)
+from sb3_iobc import IOBCRecurrentPPO
+
+CPU_HP: dict[str, Any] = {
+    "n_steps": 64, "batch_size": 128, "n_epochs": 4, "learning_rate": 1e-3, "ent_coef": 0.01, "max_grad_norm": 0.5,
+    "policy_kwargs": {"lstm_hidden_size": 64, "net_arch": [64]},
+}  # fmt: skip
+
+
+class _Recorder(BaseCallback):
+    def __init__(self) -> None:
+        super().__init__()
+        self.rows: list[dict[str, float]] = []
+        self.wins: deque[float] = deque(maxlen=20)
+
+    def _on_step(self) -> bool:
+        for info, done in zip(self.locals["infos"], self.locals["dones"], strict=True):
+            if done and "is_success" in info:
+                self.wins.append(float(info["is_success"]))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        logged = self.model.logger.name_to_value  # the previous update's values, not yet dumped
+        if "iobc/bc_loss" in logged:
+            self.rows.append({
+                "steps": self.num_timesteps,
+                "bc_loss": float(logged["iobc/bc_loss"]),
+                "guide_agreement": float(logged.get("iobc/guide_agreement", float("nan"))),
+                "win_rate_last_20": float(np.mean(self.wins)) if self.wins else float("nan"),
+            })  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--level", type=int, default=2, choices=range(1, 4))
+    parser.add_argument("--steps", type=int, default=8000)
+    parser.add_argument("--beta", type=float, default=2.0)
+    parser.add_argument("--guide", default=None, help="entry point of the guide (default: the level's own)")
+    parser.add_argument("--hp", default="{}", help="JSON overrides of the hyperparameters")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="experiments/out/bc_plateau")
+    args = parser.parse_args(argv)
+    th.set_num_threads(1)
+    overrides = json.loads(args.hp)
+    unknown = sorted(set(overrides) - set(CPU_HP))
+    if unknown:
+        parser.error(f"--hp: unknown hyperparameter(s) {unknown}; known: {sorted(CPU_HP)}")
+    hp = {**CPU_HP, **overrides}
+    env_kwargs = {"guides": {args.level: args.guide}} if args.guide else None
+    env = make_vec_env(f"ReLeGSim-Small-Level{args.level}-v0", n_envs=4, seed=args.seed, env_kwargs=env_kwargs)
+    model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, iobc_beta=args.beta, seed=args.seed, verbose=0, **hp)
+    recorder = _Recorder()
+    started = time.perf_counter()
+    model.learn(args.steps, callback=recorder)
+    guide = (args.guide or "default").split(":")[-1]
+    name = f"level{args.level}_{guide}" + "".join(f"_{k}{v}" for k, v in sorted(overrides.items()))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    record = {"level": args.level, "guide": guide, "beta": args.beta, "hp_overrides": overrides, "seed": args.seed,
+              "wall_s": round(time.perf_counter() - started, 1), "rows": recorder.rows}  # fmt: skip
+    (out / f"{name}.json").write_text(json.dumps(record, indent=1))
+    model.save(out / f"{name}.zip")  # for experiments/bc_diagnosis.py (per-position NLL); not committed
+    last = recorder.rows[-5:]
+    print(f"{name}: bc_loss over the last 5 updates {np.mean([r['bc_loss'] for r in last]):.2f} nats, "
+          f"agreement {np.mean([r['guide_agreement'] for r in last]):.3f}, "
+          f"win rate (last 20 episodes) {last[-1]['win_rate_last_20']:.2f}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
