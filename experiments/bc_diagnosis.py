@@ -38,7 +38,8 @@ def diagnose(path: str, levels: tuple[int, ...] = (1, 2, 3), episodes: int = 6, 
                 with th.no_grad():
                     latent, _, _, _ = policy._core(batch, RNNStates(lstm, lstm), th.as_tensor(start, dtype=th.float32))
                     mask = policy.decoder.observation_mask(batch)
-                    log_p, _ = policy.decoder.per_token(latent, mask, th.as_tensor(guide[None]))
+                    spatial = policy.decoder.spatial_features(batch)
+                    log_p, _ = policy.decoder.per_token(latent, mask, th.as_tensor(guide[None]), spatial)
                 nll.append(-log_p[0].numpy())
                 empty += int(guide[0] == env.language.vocab.colon)
                 firsts.append(int(guide[0]))

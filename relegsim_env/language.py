@@ -127,6 +127,11 @@ class TokenGrammar:
     :param vocabulary: the token strings, for logs
     :param base_state: ``(S,)`` the grammar state each automaton state stands for (states here are
         ``position x grammar state`` so that every path of length L ends in a complete sentence)
+    :param coordinate_axes: optional ``(S,)`` int64: 0 where the state's token is a map column ``x``, 1 where it is
+        a map row ``y``, -1 elsewhere; in those states token ``k`` (``0 <= k < N``) names cell ``k`` of
+        ``obs[spatial_key]``, a ``(C, N, N)`` image indexed ``[channel, y, x]``. A policy may read these tokens
+        off the image (see ``sb3_iobc``'s spatial coordinate head)
+    :param spatial_key: observation key of that image
     """
 
     num_states: int
@@ -137,6 +142,8 @@ class TokenGrammar:
     mask_key: str
     vocabulary: tuple[str, ...]
     base_state: np.ndarray
+    coordinate_axes: np.ndarray | None = None
+    spatial_key: str | None = None
 
 
 class TokenActionSpace(spaces.MultiDiscrete):
@@ -218,7 +225,8 @@ class Language:
                 if not allowed[s].any():  # unreachable states (and the last position): padding is always possible
                     allowed[s, self.vocab.colon] = True
                 rows[s] = STATE_ROW[b]
-        return TokenGrammar(S, START, trans, allowed, rows, "token_mask", self.vocab.tokens, base)
+        axes = np.where(base == X_VAL, 0, np.where(base == Y_VAL, 1, -1)).astype(np.int64)
+        return TokenGrammar(S, START, trans, allowed, rows, "token_mask", self.vocab.tokens, base, axes, "image")
 
     # ------------------------------------------------------------------ masks
     def token_mask(self, sim: Simulation) -> np.ndarray:

@@ -61,6 +61,69 @@ def test_teacher_forced_log_prob_equals_sampling_log_prob() -> None:
     assert th.allclose(ent_sample, ent_eval, atol=1e-5)
 
 
+def _spatial_decoder(seed: int = 0) -> TokenDecoder:
+    th.manual_seed(seed)
+    dec = TokenDecoder(8, GrammarSpec.from_action_space(LANG.action_space), spatial_in_channels=3, map_size=32,
+                       spatial_dim=4)  # fmt: skip
+    with th.no_grad():
+        dec.head.weight.normal_(0, 1.0)
+        assert dec.query is not None
+        dec.query.weight.normal_(0, 1.0)
+    return dec
+
+
+def test_spatial_head_teacher_forced_log_prob_equals_sampling_log_prob() -> None:
+    dec = _spatial_decoder(2)
+    mask = LANG.mask_from([0, 1, 2], [0], ["artillery", "mines"])
+    batch = 512
+    obs_mask = th.as_tensor(mask[None].repeat(batch, 0)) > 0
+    latent = th.randn(batch, 8)
+    spatial = th.randn(batch, 4, 32, 32)
+    tokens, lp_sample, ent_sample = dec.sample(latent, obs_mask, spatial=spatial)
+    lp_eval, ent_eval = dec.evaluate(latent, obs_mask, tokens, spatial)
+    assert th.allclose(lp_sample, lp_eval, atol=1e-4)
+    assert th.allclose(ent_sample, ent_eval, atol=1e-4)
+    texts = [LANG.to_text(t) for t in tokens.numpy()]
+    assert sum(" x " in t for t in texts) > 50  # coordinates were actually drawn through the spatial head
+    assert all(LANG.is_valid(t, mask) for t in tokens.numpy())
+
+
+def test_spatial_head_points_at_the_cell_of_its_score_map() -> None:
+    """x is the column marginal of the score map, y the row within the column of the x just named."""
+    dec = _spatial_decoder(3)
+    assert dec.query is not None
+    with th.no_grad():
+        dec.head.weight.zero_()
+        dec.query.weight.zero_()
+        dec.query.bias.copy_(th.tensor([10.0, 0.0, 0.0, 0.0]))
+    spatial = th.zeros(1, 4, 32, 32)
+    spatial[0, 0, 5, 9] = 5.0  # one hot cell: row y = 5, column x = 9, score 50
+    obs_mask = th.as_tensor(LANG.mask_from([0], [], [])[None]) > 0
+    latent = th.zeros(1, 8)
+
+    def coordinate_log_probs(text: str) -> tuple[float, float]:
+        with th.no_grad():
+            token_lp, _ = dec.per_token(latent, obs_mask, th.as_tensor(LANG.from_text(text)[None]), spatial)
+        return float(token_lp[0, 4]), float(token_lp[0, 6])  # own_entity 0 move x X y Y
+
+    right_x, right_y = coordinate_log_probs("own_entity 0 move x 9 y 5")
+    assert right_x > -1e-3 and right_y > -1e-3
+    wrong_x, _ = coordinate_log_probs("own_entity 0 move x 5 y 5")
+    _, wrong_y = coordinate_log_probs("own_entity 0 move x 9 y 9")
+    assert wrong_x < -40 and wrong_y < -40
+    _, y_elsewhere = coordinate_log_probs("own_entity 0 move x 4 y 5")  # another column: no cell stands out
+    assert y_elsewhere == pytest.approx(-np.log(32), abs=1e-4)
+
+
+def test_policy_uses_the_spatial_head_on_relegsim_unless_told_not_to() -> None:
+    env = make_vec_env("ReLeGSim-Small-Level1-v0", n_envs=1, seed=0)
+    with_head = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, n_steps=8, batch_size=8, seed=0)
+    assert with_head.policy.decoder.spatial is not None and with_head.policy.decoder.map_size == 32
+    without = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, n_steps=8, batch_size=8, seed=0,
+                               policy_kwargs={"spatial_head": False})  # fmt: skip
+    assert without.policy.decoder.spatial is None
+
+
 def test_entropy_matches_minus_mean_log_prob() -> None:
     """Both are unbiased estimates of the sentence entropy at one state."""
     dec = _decoder(2)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
@@ -32,6 +33,10 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
     :param decoder_embed_dim: token embedding size of the decoder
     :param decoder_hidden_dim: GRU hidden size of the decoder
     :param mask_key: observation key of the token mask (default: the grammar's ``mask_key``, else ``"action_mask"``)
+    :param spatial_head: read coordinate tokens off the image with the decoder's spatial head (used when the
+        grammar names ``coordinate_axes`` and the observation has its ``spatial_key`` image; see
+        :mod:`sb3_iobc.common.tokens`)
+    :param spatial_dim: channels of the spatial head's full-resolution features
     """
 
     def __init__(
@@ -47,12 +52,16 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         decoder_embed_dim: int = 32,
         decoder_hidden_dim: int = 128,
         mask_key: str | None = None,
+        spatial_head: bool = True,
+        spatial_dim: int = 16,
         **kwargs: Any,
     ) -> None:
         self.grammar_spec = GrammarSpec.from_action_space(action_space, mask_key)
         self.decoder_embed_dim = decoder_embed_dim
         self.decoder_hidden_dim = decoder_hidden_dim
         self.mask_key = mask_key
+        self.spatial_head = spatial_head
+        self.spatial_dim = spatial_dim
         if features_extractor_class is TokenObsExtractor and not isinstance(observation_space, spaces.Dict):
             from stable_baselines3.common.torch_layers import FlattenExtractor
 
@@ -72,9 +81,29 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
         # Replace the flat multi-categorical head with the decoder (the optimizer is rebuilt by the parent after this).
+        image = self._spatial_image_space()
         self.action_net = TokenDecoder(
-            self.mlp_extractor.latent_dim_pi, self.grammar_spec, self.decoder_embed_dim, self.decoder_hidden_dim
+            self.mlp_extractor.latent_dim_pi,
+            self.grammar_spec,
+            self.decoder_embed_dim,
+            self.decoder_hidden_dim,
+            spatial_in_channels=None if image is None else int(image.shape[0]),
+            map_size=0 if image is None else int(image.shape[-1]),
+            spatial_dim=self.spatial_dim,
+            spatial_scale=1.0 / 255.0 if image is not None and image.dtype == np.uint8 else 1.0,
         )
+
+    def _spatial_image_space(self) -> spaces.Box | None:
+        """The ``(C, N, N)`` image the grammar's coordinate tokens index, if the spatial head applies."""
+        key = self.grammar_spec.spatial_key
+        if not self.spatial_head or self.grammar_spec.coordinate_axes is None or key is None:
+            return None
+        if not isinstance(self.observation_space, spaces.Dict) or key not in self.observation_space.spaces:
+            return None
+        image = self.observation_space.spaces[key]
+        if not isinstance(image, spaces.Box) or len(image.shape) != 3 or image.shape[1] != image.shape[2]:
+            raise ValueError(f"spatial head: obs[{key!r}] must be a (C, N, N) Box, got {image}")
+        return image
 
     @property
     def decoder(self) -> TokenDecoder:
@@ -84,7 +113,11 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
-            decoder_embed_dim=self.decoder_embed_dim, decoder_hidden_dim=self.decoder_hidden_dim, mask_key=self.mask_key
+            decoder_embed_dim=self.decoder_embed_dim,
+            decoder_hidden_dim=self.decoder_hidden_dim,
+            mask_key=self.mask_key,
+            spatial_head=self.spatial_head,
+            spatial_dim=self.spatial_dim,
         )
         return data
 
@@ -93,7 +126,10 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         self, obs: Any, lstm_states: RNNStates, episode_starts: th.Tensor, deterministic: bool = False
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor, RNNStates]:
         latent_pi, latent_vf, states_pi, states_vf = self._core(obs, lstm_states, episode_starts)
-        actions, log_prob, _ = self.decoder.sample(latent_pi, self.decoder.observation_mask(obs), deterministic)
+        decoder = self.decoder
+        actions, log_prob, _ = decoder.sample(
+            latent_pi, decoder.observation_mask(obs), deterministic, decoder.spatial_features(obs)
+        )
         return actions, self.value_net(latent_vf), log_prob, RNNStates(states_pi, states_vf)
 
     def get_distribution(  # type: ignore[override]
@@ -102,7 +138,9 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         features = super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor)
         latent_pi, states = process_sequence(features, lstm_states, episode_starts, self.lstm_actor)
         latent_pi = self.mlp_extractor.forward_actor(latent_pi)
-        return TokenSentenceDistribution(self.decoder, latent_pi, self.decoder.observation_mask(obs)), states
+        decoder = self.decoder
+        dist = TokenSentenceDistribution(decoder, latent_pi, decoder.observation_mask(obs), decoder.spatial_features(obs))
+        return dist, states
 
     def evaluate_actions_with_guide(
         self,
@@ -113,9 +151,10 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         guide_actions: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor | None]:
         latent_pi, latent_vf, _, _ = self._core(obs, lstm_states, episode_starts)
-        mask = self.decoder.observation_mask(obs)
-        log_prob, entropy = self.decoder.evaluate(latent_pi, mask, actions)
-        guide_log_prob = None if guide_actions is None else self.decoder.evaluate(latent_pi, mask, guide_actions)[0]
+        decoder = self.decoder
+        mask, spatial = decoder.observation_mask(obs), decoder.spatial_features(obs)
+        log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial)
+        guide_log_prob = None if guide_actions is None else decoder.evaluate(latent_pi, mask, guide_actions, spatial)[0]
         return self.value_net(latent_vf), log_prob, entropy, guide_log_prob
 
 
