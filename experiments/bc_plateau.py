@@ -1,7 +1,7 @@
 """How fast does IOBC clone a guide on one fixed level? β held constant, no curriculum, no decay.
 
     python experiments/bc_plateau.py --level 2 --steps 8000 [--guide rule_agents:MoveToCenterAgent] \
-        [--hp '{"n_epochs": 10}'] --out experiments/out/bc_plateau
+        [--hp '{"n_epochs": 10}'] [--no-spatial-head] --out experiments/out/bc_plateau
 
 Trains ``IOBCRecurrentPPO`` with the CPU hyperparameters of ``zoo_configs/iobc_ppo_lstm.yml`` (4 envs, n_steps 64,
 batch 128, 4 epochs, lr 1e-3) on ``ReLeGSim-Small-Level{N}-v0`` and records, after every update, the mean
@@ -64,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--guide", default=None, help="entry point of the guide (default: the level's own)")
     parser.add_argument("--hp", default="{}", help="JSON overrides of the hyperparameters")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-spatial-head", action="store_true", help="the policy without its spatial coordinate head")
     parser.add_argument("--out", default="experiments/out/bc_plateau")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
@@ -72,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"--hp: unknown hyperparameter(s) {unknown}; known: {sorted(CPU_HP)}")
     hp = {**CPU_HP, **overrides}
+    if args.no_spatial_head:
+        hp["policy_kwargs"] = {**hp["policy_kwargs"], "spatial_head": False}
     env_kwargs = {"guides": {args.level: args.guide}} if args.guide else None
     env = make_vec_env(f"ReLeGSim-Small-Level{args.level}-v0", n_envs=4, seed=args.seed, env_kwargs=env_kwargs)
     model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, iobc_beta=args.beta, seed=args.seed, verbose=0, **hp)
@@ -80,9 +83,11 @@ def main(argv: list[str] | None = None) -> int:
     model.learn(args.steps, callback=recorder)
     guide = (args.guide or "default").split(":")[-1]
     name = f"level{args.level}_{guide}" + "".join(f"_{k}{v}" for k, v in sorted(overrides.items()))
+    name += "_pooled" if args.no_spatial_head else ""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     record = {"level": args.level, "guide": guide, "beta": args.beta, "hp_overrides": overrides, "seed": args.seed,
+              "spatial_head": not args.no_spatial_head,
               "wall_s": round(time.perf_counter() - started, 1), "rows": recorder.rows}  # fmt: skip
     (out / f"{name}.json").write_text(json.dumps(record, indent=1))
     model.save(out / f"{name}.zip")  # for experiments/bc_diagnosis.py (per-position NLL); not committed

@@ -1,6 +1,7 @@
 """Markdown tables for docs/results.md from the comparison runs (every seed that ran is listed).
 
 python experiments/report.py experiments/out/main experiments/out/ablations
+python experiments/report.py experiments/out/bc_plateau     # the cloning runs of experiments/bc_plateau.py
 """
 
 from __future__ import annotations
@@ -63,6 +64,23 @@ def table(folder: Path) -> str:
     return "\n".join(out) + "\n"
 
 
+def plateau_table(folder: Path) -> str:
+    """The cloning runs of ``experiments/bc_plateau.py``: loss, agreement and win rate at the end of each run."""
+    out = ["| level | guide | overrides | steps | bc loss, last 5 updates (nats) | agreement | win rate, last 20 episodes |"
+           " wall (s) |", "|---:|---|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for path in sorted(folder.glob("level*.json")):
+        run = json.loads(path.read_text())
+        last = run["rows"][-5:]
+        overrides = ", ".join(f"{k}={v}" for k, v in run["hp_overrides"].items()) or "-"
+        out.append(
+            f"| {run['level']} | {run['guide']} | {overrides} | {run['rows'][-1]['steps']:,} | "
+            f"{np.mean([r['bc_loss'] for r in last]):.2f} | {np.mean([r['guide_agreement'] for r in last]):.3f} | "
+            f"{last[-1]['win_rate_last_20']:.2f} | {run['wall_s']:.0f} |"
+        )
+    return "\n".join(out) + "\n"
+
+
 if __name__ == "__main__":
     for arg in sys.argv[1:]:
-        print(table(Path(arg)))
+        folder = Path(arg)
+        print(plateau_table(folder) if any(folder.glob("level*.json")) else table(folder))

@@ -3,7 +3,34 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-$PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --out experiments/out/main
+# The policy as it is now (with its spatial coordinate head): IOBC vs the unguided baseline.
+$PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants iobc baseline --out experiments/out/spatial_head
+# The first round, made before the spatial head existed: the same policy without it.
+POOLED='{"spatial_head": false}'
+$PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --policy-kwargs "$POOLED" --out experiments/out/main
 $PY -m sb3_iobc.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
-  --out experiments/out/ablations
-$PY -m sb3_iobc.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc_repeating --out experiments/out/repeating
+  --policy-kwargs "$POOLED" --out experiments/out/ablations
+$PY -m sb3_iobc.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc_repeating --policy-kwargs "$POOLED" \
+  --out experiments/out/repeating
+$PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants beta_small beta_half --policy-kwargs "$POOLED" \
+  --out experiments/out/small_beta
+# Cloning speed on one fixed level (constant β), without and with the spatial coordinate head, and the loss split by
+# sentence position.
+B="$PY experiments/bc_plateau.py --out experiments/out/bc_plateau"
+$B --level 1 --steps 4000 --no-spatial-head
+$B --level 2 --steps 8000 --no-spatial-head
+$B --level 2 --steps 8000 --guide rule_agents:MoveToCenterAgent --no-spatial-head
+$B --level 2 --steps 8000 --guide rule_agents:RepeatingMoveToCenterAgent --no-spatial-head
+$B --level 1 --steps 4000 --hp '{"n_epochs": 10}' --no-spatial-head
+$B --level 1 --steps 4000
+$B --level 2 --steps 8000
+$B --level 2 --steps 8000 --guide rule_agents:MoveToCenterAgent
+D="$PY experiments/bc_diagnosis.py"
+{
+  for m in level1_default_pooled level2_default_pooled level1_default level2_default; do
+    echo "$m"; $D "experiments/out/bc_plateau/$m.zip" --levels "${m:5:1}"
+  done
+  for m in level2_MoveToCenterAgent_pooled level2_MoveToCenterAgent; do
+    echo "$m"; $D "experiments/out/bc_plateau/$m.zip" --levels 2 --guide rule_agents:MoveToCenterAgent
+  done
+} > experiments/out/bc_plateau/per_position.txt

@@ -82,6 +82,7 @@ class RunSpec:
     out: str
     checkpoint_every: int = 10_000
     extra: dict[str, Any] = field(default_factory=dict)
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)  # merged into the config's policy_kwargs
 
     @property
     def stem(self) -> str:
@@ -98,6 +99,8 @@ def build(spec: RunSpec) -> tuple[Any, list[Any], Any]:
     variant = VARIANTS[spec.variant]
     hp = load_config(default_config_file(variant.algo), spec.env_id, variant.algo)
     hp = {**hp, **spec.extra}
+    if spec.policy_kwargs:
+        hp["policy_kwargs"] = {**(hp.get("policy_kwargs") or {}), **spec.policy_kwargs}
     env_kwargs = {**(hp.pop("env_kwargs", None) or {}), **dict(variant.env_kwargs)}
     env = make_vec_env(spec.env_id, n_envs=int(hp.pop("n_envs", 1)), seed=spec.seed, env_kwargs=env_kwargs)
     callbacks = []
@@ -178,6 +181,7 @@ def run_one(spec: RunSpec) -> str:
         "seed": spec.seed,
         "env_id": spec.env_id,
         "timesteps": spec.timesteps,
+        "policy_kwargs_override": spec.policy_kwargs,
         "wall_s": round(time.time() - started, 1),
         "rows": rows,
     }
@@ -344,11 +348,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", default="experiments/out", help="folder for runs, table and plots")
     parser.add_argument("--checkpoint-every", type=int, default=10_000, help="env steps between checkpoints")
     parser.add_argument("--summary-only", action="store_true", help="only rebuild the table and plots")
+    parser.add_argument("--policy-kwargs", default="{}", metavar="JSON",
+                        help='merged into every run\'s policy_kwargs, e.g. \'{"spatial_head": false}\'')  # fmt: skip
     args = parser.parse_args(argv)
     if args.timesteps < 1 or args.workers < 1:
         parser.error("--timesteps and --workers must be positive")
+    try:
+        policy_kwargs = json.loads(args.policy_kwargs)
+    except json.JSONDecodeError as err:
+        parser.error(f"--policy-kwargs is not JSON: {err}")
+    if not isinstance(policy_kwargs, dict):
+        parser.error(f"--policy-kwargs must be a JSON object, got {args.policy_kwargs!r}")
     variants = list(dict.fromkeys([*args.variants, *([v.name for v in ABLATIONS] if args.ablations else [])]))
-    specs = [RunSpec(v, s, args.timesteps, args.env, args.out, args.checkpoint_every) for v in variants for s in args.seeds]
+    specs = [RunSpec(v, s, args.timesteps, args.env, args.out, args.checkpoint_every, policy_kwargs=policy_kwargs)
+             for v in variants for s in args.seeds]  # fmt: skip
     if not args.summary_only:
         for spec in specs:  # fail fast on a bad config, before starting processes
             load_config(default_config_file(VARIANTS[spec.variant].algo), spec.env_id, VARIANTS[spec.variant].algo)

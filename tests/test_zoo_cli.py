@@ -137,3 +137,14 @@ def test_compare_smoke_produces_table_and_plots(tmp_path: Path) -> None:
     assert sorted(summary["variants"]["iobc"]["seeds"]) == [0, 1]
     assert np.all(np.array(summary["variants"]["iobc"]["final_max_level"]) >= 1)
     assert cli(["compare", *args]) == 0  # resumable: finished runs are skipped, the summary is rebuilt
+
+
+def test_compare_policy_kwargs_reach_the_policy() -> None:
+    from sb3_iobc.compare import RunSpec, build
+
+    spec = RunSpec("iobc", 0, 256, "ReLeGSim-Small-v0", "unused", policy_kwargs={"spatial_head": False})
+    model, _callbacks, _curriculum = build(spec)
+    assert model.policy.decoder.spatial is None
+    assert model.policy.lstm_actor.hidden_size == 64  # the config's own policy_kwargs are kept beside the override
+    default, _, _ = build(RunSpec("iobc", 0, 256, "ReLeGSim-Small-v0", "unused"))
+    assert default.policy.decoder.spatial is not None
