@@ -235,3 +235,26 @@ def test_token_task_iobc_learns_and_reward_alone_is_slower() -> None:
     assert accuracy[1.0] >= 0.95, accuracy
     assert accuracy[0.0] < accuracy[1.0], accuracy
     assert accuracy[0.0] > 0.05, accuracy  # reward alone learns something (random under the mask: (1/7)^4 < 0.001)
+
+
+def test_guide_log_prob_in_one_pass_equals_evaluating_the_guide_alone() -> None:
+    from sb3_contrib.common.recurrent.type_aliases import RNNStates
+
+    env = make_vec_env("ReLeGSim-Small-Level2-v0", n_envs=3, seed=1)
+    model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, n_steps=8, batch_size=8, seed=1,
+                             policy_kwargs={"lstm_hidden_size": 16})  # fmt: skip
+    policy = model.policy
+    obs = {k: th.as_tensor(v) for k, v in env.reset().items()}
+    zeros = th.zeros(policy.lstm_actor.num_layers, 3, 16)
+    states, starts = RNNStates((zeros, zeros), (zeros, zeros)), th.ones(3)
+    with th.no_grad():
+        actions = policy.decoder.sample(th.randn(3, policy.mlp_extractor.latent_dim_pi), policy.decoder.observation_mask(obs))[
+            0
+        ]
+        guides = th.as_tensor(np.stack([info["guide_action"] for info in env.reset_infos]))
+        values, log_prob, entropy, guide_lp = policy.evaluate_actions_with_guide(obs, actions, states, starts, guides)
+        values2, log_prob2, entropy2 = policy.evaluate_actions(obs, actions, states, starts)
+        _, guide_alone, _ = policy.evaluate_actions(obs, guides, states, starts)
+    assert guide_lp is not None
+    assert th.allclose(guide_lp, guide_alone, atol=1e-5) and th.allclose(log_prob, log_prob2, atol=1e-5)
+    assert th.allclose(entropy, entropy2, atol=1e-5) and th.allclose(values, values2)

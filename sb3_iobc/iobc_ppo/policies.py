@@ -153,9 +153,20 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         latent_pi, latent_vf, _, _ = self._core(obs, lstm_states, episode_starts)
         decoder = self.decoder
         mask, spatial = decoder.observation_mask(obs), decoder.spatial_features(obs)
-        log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial)
-        guide_log_prob = None if guide_actions is None else decoder.evaluate(latent_pi, mask, guide_actions, spatial)[0]
-        return self.value_net(latent_vf), log_prob, entropy, guide_log_prob
+        if guide_actions is None:
+            log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial)
+            return self.value_net(latent_vf), log_prob, entropy, None
+        # The agent's and the guide's sentences in one teacher-forced pass over a doubled batch (same numbers as two
+        # passes, one call's overhead instead of two).
+        n = actions.shape[0]
+
+        def twice(x: th.Tensor | None) -> th.Tensor | None:
+            return None if x is None else th.cat([x, x], dim=0)
+
+        both_lp, both_ent = decoder.evaluate(
+            th.cat([latent_pi, latent_pi]), twice(mask), th.cat([actions, guide_actions.to(actions.dtype)]), twice(spatial)
+        )
+        return self.value_net(latent_vf), both_lp[:n], both_ent[:n], both_lp[n:]
 
 
 __all__ = ["AutoregressiveLstmPolicy", "CnnLstmPolicy", "MlpLstmPolicy", "MultiInputLstmPolicy"]
