@@ -66,14 +66,15 @@ def table(folder: Path) -> str:
 
 def plateau_table(folder: Path) -> str:
     """The cloning runs of ``experiments/bc_plateau.py``: loss, agreement and win rate at the end of each run."""
-    out = ["| level | guide | overrides | steps | bc loss, last 5 updates (nats) | agreement | win rate, last 20 episodes |"
-           " wall (s) |", "|---:|---|---|---:|---:|---:|---:|---:|"]  # fmt: skip
-    for path in sorted(folder.glob("level*.json")):
-        run = json.loads(path.read_text())
+    out = ["| level | guide | spatial head | overrides | steps | bc loss, last 5 updates (nats) | agreement "
+           "| win rate, last 20 episodes | wall (s) |", "|---:|---|---|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    runs = [json.loads(p.read_text()) for p in folder.glob("level*.json")]
+    for run in sorted(runs, key=lambda r: (r["level"], r["guide"] != "default", r["guide"], not r["spatial_head"])):
         last = run["rows"][-5:]
         overrides = ", ".join(f"{k}={v}" for k, v in run["hp_overrides"].items()) or "-"
         out.append(
-            f"| {run['level']} | {run['guide']} | {overrides} | {run['rows'][-1]['steps']:,} | "
+            f"| {run['level']} | {run['guide']} | {'yes' if run['spatial_head'] else 'no'} | {overrides} | "
+            f"{run['rows'][-1]['steps']:,} | "
             f"{np.mean([r['bc_loss'] for r in last]):.2f} | {np.mean([r['guide_agreement'] for r in last]):.3f} | "
             f"{last[-1]['win_rate_last_20']:.2f} | {run['wall_s']:.0f} |"
         )
