@@ -14,6 +14,7 @@ Rows (each an A/B pair measured alternately, best of ``--repeats``; ``--rows`` p
 * ``iobc_overhead``: ``AutoregressiveLstmPolicy`` on ReLeGSim-Small-Level3 at β = 2 vs β = 0;
 * ``token_head``: the autoregressive decoder vs the flat multi-discrete head (both IOBC, β = 0), and the decoder's
   share of a ``train()`` call's time;
+* ``spatial_head``: the autoregressive policy with its spatial coordinate head vs without (both IOBC, β = 2);
 * buffer memory of image observations, ours vs stock.
 """
 
@@ -27,7 +28,7 @@ from typing import Any
 import torch as th
 
 SMALL_MLP: dict[str, Any] = {"lstm_hidden_size": 64, "net_arch": [64]}
-ROWS = ("mlp_lstm", "relegsim_multiinput", "iobc_overhead", "token_head", "decoder_share", "buffer_bytes")
+ROWS = ("mlp_lstm", "relegsim_multiinput", "iobc_overhead", "token_head", "spatial_head", "decoder_share", "buffer_bytes")
 
 
 def _steps_per_second(make: Any, steps: int) -> float:
@@ -101,6 +102,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         out["token_head"] = _pair(
             lambda: IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=multi, **small),
             lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=SMALL_MLP, **small),
+            args.steps, args.repeats,
+        )  # fmt: skip
+    if "spatial_head" in args.rows:
+        pooled = {**SMALL_MLP, "spatial_head": False}
+        out["spatial_head"] = _pair(
+            lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=pooled, **small),
+            lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=SMALL_MLP, **small),
             args.steps, args.repeats,
         )  # fmt: skip
     if "decoder_share" in args.rows:

@@ -243,8 +243,12 @@ class TokenDecoder(nn.Module):
         h0 = th.tanh(self.init(latent)).unsqueeze(0)
         out, _ = self.gru(inputs, h0)
         raw = self.head(out)
-        if spatial is not None:
-            raw = raw + self._coordinate_logits(out, spatial, state_seq, th.stack(columns, dim=1))
+        if spatial is not None and self.axes is not None:
+            # Only the positions where some sentence names a coordinate (elsewhere the spatial logits are 0).
+            where = (self.axes[state_seq] >= 0).any(dim=0).nonzero().squeeze(1)
+            if where.numel():
+                coord = self._coordinate_logits(out[:, where], spatial, state_seq[:, where], th.stack(columns, 1)[:, where])
+                raw = raw.index_add(1, where, coord)
         logits = th.where(allowed, raw, th.full_like(allowed, MASKED_LOGIT, dtype=out.dtype))
         log_p = th.log_softmax(logits, dim=-1)
         token_log_p = log_p.gather(-1, tokens.unsqueeze(-1)).squeeze(-1)
@@ -275,7 +279,7 @@ class TokenDecoder(nn.Module):
             out, h = self.gru(self.embed(prev).unsqueeze(1), h)
             allowed = self._row_mask(obs_mask, state)
             raw = self.head(out[:, 0])
-            if spatial is not None:
+            if spatial is not None and self.axes is not None and bool((self.axes[state] >= 0).any()):
                 raw = raw + self._coordinate_logits(out[:, 0], spatial, state, last_x)
             logits = th.where(allowed, raw, th.full_like(allowed, MASKED_LOGIT, dtype=out.dtype))
             log_p = th.log_softmax(logits, dim=-1)
