@@ -6,6 +6,9 @@ PY=${PY:-.venv/bin/python}
 # The policy as it is now (with its spatial coordinate head): IOBC vs the unguided baseline.
 $PY -m sb3_iobc.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc baseline --checkpoint-every 5000 \
   --out experiments/out/spatial_head
+# The baseline again, with twice the budget: when does it reach the levels IOBC reaches within 40 k steps?
+$PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants baseline --checkpoint-every 5000 \
+  --out experiments/out/spatial_head_baseline80k
 # The first round, made before the spatial head existed: the same policy without it.
 POOLED='{"spatial_head": false}'
 $PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --policy-kwargs "$POOLED" --out experiments/out/main

@@ -65,7 +65,7 @@ def test_dashboards_and_resume(tmp_path: Path) -> None:
     assert _train(tmp_path, "--env", "ReLeGSim-Small-v0", "-n", "256", "-i", str(first), *SMALLER) == 0
     after = IOBCRecurrentPPO.load(_saved_model(tmp_path, "iobc_ppo_lstm", "ReLeGSim-Small-v0", run=2))
     assert after.num_timesteps == before.num_timesteps + 256  # the step count continues ...
-    assert after.iobc_beta == pytest.approx(beta_at(after.num_timesteps - 64, 2.0, 0.0, 50_000, "linear"), abs=0.01)  # ... β
+    assert after.iobc_beta == pytest.approx(beta_at(after.num_timesteps - 64, 2.0, 0.0, 25_000, "linear"), abs=0.01)  # ... β
     assert after.curriculum_state["max_level"] >= before.curriculum_state["max_level"]  # ... and the level
     assert set(before.curriculum_state["episodes"]) <= set(after.curriculum_state["episodes"])
     config = load_saved_yaml(next((tmp_path / "logs").rglob("config.yml")))

@@ -22,7 +22,7 @@ cpu: &cpu
   iobc_beta: 2.0
   callback:
     - sb3_iobc.callbacks.BetaScheduleCallback:
-        decay_steps: 50000
+        decay_steps: 25000
     - sb3_iobc.callbacks.CurriculumCallback:
         initial_levels: 1
         window: 20
@@ -41,7 +41,7 @@ fixed_level: &fixed
 
 ReLeGSim-Small-v0:
   <<: *cpu
-  n_timesteps: !!float 1e5
+  n_timesteps: !!float 5e4  # with the spatial coordinate head, levels 4-5 within 40 k steps (docs/results.md)
 
 # Full scale, the paper's settings (§3.8, §3.9): beta = 2 decayed linearly to 0 over 40 M steps, 3 of 12 levels
 # unlocked at the start, promotion at 70 %. Needs a cluster, not a laptop.

@@ -34,7 +34,7 @@ fixed_level: &fixed
 
 ReLeGSim-Small-v0:
   <<: *cpu
-  n_timesteps: !!float 1e5
+  n_timesteps: !!float 5e4
 
 ReLeGSim-v0:
   <<: *cpu
