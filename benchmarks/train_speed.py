@@ -11,7 +11,8 @@ Rows (each an A/B pair measured alternately, best of ``--repeats``; ``--rows`` p
   episode start, so its cost grows with the episode length; ours is one fused LSTM call;
 * ``relegsim_multiinput``: the same on ReLeGSim-Small-Level3 with ``MultiInputLstmPolicy`` (our CNN extractor),
   where the env and the CNN take most of the time;
-* ``iobc_overhead``: ``AutoregressiveLstmPolicy`` on ReLeGSim-Small-Level3 at β = 2 vs β = 0;
+* ``iobc_overhead``: ``AutoregressiveLstmPolicy`` (with and without its spatial head) on ReLeGSim-Small-Level3 at
+  β = 2 vs β = 0, end to end; ``iobc_train_overhead``: ``train()`` alone on the same filled buffer;
 * ``token_head``: the autoregressive decoder vs the flat multi-discrete head (both IOBC, β = 0), and the decoder's
   share of a ``train()`` call's time;
 * ``spatial_head``: the autoregressive policy with its spatial coordinate head vs without (both IOBC, β = 2);
@@ -28,7 +29,8 @@ from typing import Any
 import torch as th
 
 SMALL_MLP: dict[str, Any] = {"lstm_hidden_size": 64, "net_arch": [64]}
-ROWS = ("mlp_lstm", "relegsim_multiinput", "iobc_overhead", "token_head", "spatial_head", "decoder_share", "buffer_bytes")
+ROWS = ("mlp_lstm", "relegsim_multiinput", "iobc_overhead", "iobc_train_overhead", "token_head", "spatial_head",
+        "decoder_share", "buffer_bytes")  # fmt: skip
 
 
 def _steps_per_second(make: Any, steps: int) -> float:
@@ -92,12 +94,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         )  # fmt: skip
     # The project's CPU configuration (zoo_configs/*.yml: n_steps 64, batch 128, 4 epochs) for the remaining rows.
     small: dict[str, Any] = {**ppo, "n_steps": 64, "batch_size": 128, "n_epochs": 4}
-    if "iobc_overhead" in args.rows:
-        out["iobc_overhead"] = _pair(
-            lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=SMALL_MLP, **small),
-            lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=SMALL_MLP, **small),
+    for spatial in (True, False) if "iobc_overhead" in args.rows else ():
+        kw = {**SMALL_MLP, "spatial_head": spatial}
+        out[f"iobc_overhead_spatial_head_{spatial}"] = _pair(
+            lambda kw=kw: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=kw, **small),
+            lambda kw=kw: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=kw, **small),
             args.steps, args.repeats,
         )  # fmt: skip
+    for spatial in (True, False) if "iobc_train_overhead" in args.rows else ():
+        out[f"iobc_train_overhead_spatial_head_{spatial}"] = _train_overhead(level3, small, spatial)
     if "token_head" in args.rows:
         out["token_head"] = _pair(
             lambda: IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=multi, **small),
@@ -117,6 +122,30 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         out["buffer_bytes"] = _buffer_bytes(level3, multi, small)
     print(json.dumps(out, indent=1, default=lambda x: round(x, 3) if isinstance(x, float) else str(x)))
     return out
+
+
+def _train_overhead(level3: Any, small: dict[str, Any], spatial: bool) -> dict[str, float]:
+    """``train()`` alone at β = 0 and β = 2 on the same filled buffer and the same starting weights (best of 3)."""
+    import copy
+
+    from sb3_iobc import IOBCRecurrentPPO
+
+    model: Any = IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0,
+                                  policy_kwargs={**SMALL_MLP, "spatial_head": spatial}, **small)  # fmt: skip
+    model.learn(1024)  # a filled buffer from a policy that has trained a little
+    params = copy.deepcopy(model.policy.state_dict())
+    optimizer = copy.deepcopy(model.policy.optimizer.state_dict())
+    times: dict[float, list[float]] = {0.0: [], 2.0: []}
+    for _ in range(3):
+        for beta in times:
+            model.policy.load_state_dict(params)
+            model.policy.optimizer.load_state_dict(optimizer)
+            model.iobc_beta = beta
+            t = time.perf_counter()
+            model.train()
+            times[beta].append(time.perf_counter() - t)
+    best0, best2 = min(times[0.0]), min(times[2.0])
+    return {"train_s_beta0": best0, "train_s_beta2": best2, "cost": best2 / best0 - 1.0}
 
 
 def _decoder_share(level3: Any, small: dict[str, Any]) -> float:
