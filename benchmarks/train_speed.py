@@ -95,10 +95,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     # The project's CPU configuration (zoo_configs/*.yml: n_steps 64, batch 128, 4 epochs) for the remaining rows.
     small: dict[str, Any] = {**ppo, "n_steps": 64, "batch_size": 128, "n_epochs": 4}
     for spatial in (True, False) if "iobc_overhead" in args.rows else ():
-        kw = {**SMALL_MLP, "spatial_head": spatial}
         out[f"iobc_overhead_spatial_head_{spatial}"] = _pair(
-            lambda kw=kw: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=kw, **small),
-            lambda kw=kw: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=kw, **small),
+            _autoregressive(level3, small, 0.0, spatial), _autoregressive(level3, small, 2.0, spatial),
             args.steps, args.repeats,
         )  # fmt: skip
     for spatial in (True, False) if "iobc_train_overhead" in args.rows else ():
@@ -106,16 +104,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if "token_head" in args.rows:
         out["token_head"] = _pair(
             lambda: IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=multi, **small),
-            lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=0.0, policy_kwargs=SMALL_MLP, **small),
+            _autoregressive(level3, small, 0.0),
             args.steps, args.repeats,
         )  # fmt: skip
     if "spatial_head" in args.rows:
-        pooled = {**SMALL_MLP, "spatial_head": False}
         out["spatial_head"] = _pair(
-            lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=pooled, **small),
-            lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=SMALL_MLP, **small),
-            args.steps, args.repeats,
-        )  # fmt: skip
+            _autoregressive(level3, small, 2.0, False), _autoregressive(level3, small, 2.0, True), args.steps, args.repeats
+        )
     if "decoder_share" in args.rows:
         out["decoder_forward_share_of_train"] = _decoder_share(level3, small)
     if "buffer_bytes" in args.rows:
@@ -124,14 +119,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     return out
 
 
+def _autoregressive(level3: Any, small: dict[str, Any], beta: float, spatial_head: bool = True) -> Any:
+    """A factory of IOBC models with ``AutoregressiveLstmPolicy`` on level 3 (the CPU configuration)."""
+    from sb3_iobc import IOBCRecurrentPPO
+
+    policy_kwargs = {**SMALL_MLP, "spatial_head": spatial_head}
+    return lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=beta, policy_kwargs=policy_kwargs, **small)
+
+
 def _train_overhead(level3: Any, small: dict[str, Any], spatial: bool) -> dict[str, float]:
     """``train()`` alone at β = 0 and β = 2 on the same filled buffer and the same starting weights (best of 3)."""
     import copy
 
-    from sb3_iobc import IOBCRecurrentPPO
-
-    model: Any = IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0,
-                                  policy_kwargs={**SMALL_MLP, "spatial_head": spatial}, **small)  # fmt: skip
+    model: Any = _autoregressive(level3, small, 2.0, spatial)()
     model.learn(1024)  # a filled buffer from a policy that has trained a little
     params = copy.deepcopy(model.policy.state_dict())
     optimizer = copy.deepcopy(model.policy.optimizer.state_dict())
@@ -149,10 +149,8 @@ def _train_overhead(level3: Any, small: dict[str, Any], spatial: bool) -> dict[s
 
 
 def _decoder_share(level3: Any, small: dict[str, Any]) -> float:
-    from sb3_iobc import IOBCRecurrentPPO
-
     # The decoder's share of one train() call (forward passes of the teacher-forced decoder; backward not split).
-    model: Any = IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=2.0, policy_kwargs=SMALL_MLP, **small)
+    model: Any = _autoregressive(level3, small, 2.0)()
     model.learn(model.n_steps * model.n_envs)
     decoder = model.policy.decoder
     spent = [0.0]
