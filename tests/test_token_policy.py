@@ -88,6 +88,26 @@ def test_spatial_head_teacher_forced_log_prob_equals_sampling_log_prob() -> None
     assert all(LANG.is_valid(t, mask) for t in tokens.numpy())
 
 
+@pytest.mark.parametrize("spatial_head", [False, True])
+def test_one_sentence_at_a_time_skips_forced_steps_exactly(spatial_head: bool) -> None:
+    """A batch of one (one env): steps with a single allowed token (``y`` after ``x N``, the padding) skip the GRU
+    and catch it up later; the log-probabilities and entropies still equal the teacher-forced pass's."""
+    dec = _spatial_decoder(5) if spatial_head else _decoder(5)
+    mask = LANG.mask_from([0, 1], [0], ["mines"])
+    batch = 64
+    obs_mask = th.as_tensor(mask[None].repeat(batch, 0)) > 0
+    latent = th.randn(batch, 8)
+    spatial = th.randn(batch, 4, 32, 32) if spatial_head else None
+    rows = [dec.sample(latent[i : i + 1], obs_mask[:1], spatial=None if spatial is None else spatial[i : i + 1])
+            for i in range(batch)]  # fmt: skip
+    tokens = th.cat([r[0] for r in rows])
+    lp_eval, ent_eval = dec.evaluate(latent, obs_mask, tokens, spatial)
+    assert th.allclose(th.cat([r[1] for r in rows]), lp_eval, atol=1e-4)
+    assert th.allclose(th.cat([r[2] for r in rows]), ent_eval, atol=1e-4)
+    texts = [LANG.to_text(t) for t in tokens.numpy()]
+    assert sum(" x " in t for t in texts) > 5, texts  # a forced "y" in mid-sentence, then a free coordinate
+
+
 def test_spatial_head_points_at_the_cell_of_its_score_map() -> None:
     """x is the column marginal of the score map, y the row within the column of the x just named."""
     dec = _spatial_decoder(3)
@@ -240,21 +260,30 @@ def test_token_task_iobc_learns_and_reward_alone_is_slower() -> None:
 def test_guide_log_prob_in_one_pass_equals_evaluating_the_guide_alone() -> None:
     from sb3_contrib.common.recurrent.type_aliases import RNNStates
 
-    env = make_vec_env("ReLeGSim-Small-Level2-v0", n_envs=3, seed=1)
+    env = make_vec_env("ReLeGSim-Small-Level2-v0", n_envs=4, seed=1)
     model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, n_steps=8, batch_size=8, seed=1,
                              policy_kwargs={"lstm_hidden_size": 16})  # fmt: skip
     policy = model.policy
     obs = {k: th.as_tensor(v) for k, v in env.reset().items()}
-    zeros = th.zeros(policy.lstm_actor.num_layers, 3, 16)
-    states, starts = RNNStates((zeros, zeros), (zeros, zeros)), th.ones(3)
+    zeros = th.zeros(policy.lstm_actor.num_layers, 4, 16)
+    states, starts = RNNStates((zeros, zeros), (zeros, zeros)), th.ones(4)
     with th.no_grad():
-        actions = policy.decoder.sample(th.randn(3, policy.mlp_extractor.latent_dim_pi), policy.decoder.observation_mask(obs))[
+        actions = policy.decoder.sample(th.randn(4, policy.mlp_extractor.latent_dim_pi), policy.decoder.observation_mask(obs))[
             0
         ]
-        guides = th.as_tensor(np.stack([info["guide_action"] for info in env.reset_infos]))
-        values, log_prob, entropy, guide_lp = policy.evaluate_actions_with_guide(obs, actions, states, starts, guides)
-        values2, log_prob2, entropy2 = policy.evaluate_actions(obs, actions, states, starts)
-        _, guide_alone, _ = policy.evaluate_actions(obs, guides, states, starts)
+    guides = th.as_tensor(np.stack([info["guide_action"] for info in env.reset_infos]))
+    actions[0] = guides[0]  # the agent said what the guide says: that row's guide log-prob is the agent's
+    assert not (actions[1:] == guides[1:]).all(dim=1).any()
+    rows = th.tensor([True, True, True, False])
+    values, log_prob, entropy, guide_lp = policy.evaluate_actions_with_guide(obs, actions, states, starts, guides, rows)
+    values2, log_prob2, entropy2 = policy.evaluate_actions(obs, actions, states, starts)
+    _, guide_alone, _ = policy.evaluate_actions(obs, guides, states, starts)
     assert guide_lp is not None
-    assert th.allclose(guide_lp, guide_alone, atol=1e-5) and th.allclose(log_prob, log_prob2, atol=1e-5)
+    assert th.allclose(guide_lp[:3], guide_alone[:3], atol=1e-5) and float(guide_lp[3].detach()) == 0.0  # row 3: not asked
+    assert th.allclose(log_prob, log_prob2, atol=1e-5)
     assert th.allclose(entropy, entropy2, atol=1e-5) and th.allclose(values, values2)
+    # The shared row and the separately evaluated rows give the same gradients as evaluating the guide alone.
+    grad_one = th.autograd.grad(guide_lp[:3].sum(), list(policy.decoder.parameters()), allow_unused=True)
+    grad_alone = th.autograd.grad(guide_alone[:3].sum(), list(policy.decoder.parameters()), allow_unused=True)
+    for a, b in zip(grad_one, grad_alone, strict=True):
+        assert (a is None and b is None) or th.allclose(a, b, atol=1e-5)

@@ -81,8 +81,13 @@ class IOBCRecurrentPolicy(RecurrentActorCriticPolicy):
         lstm_states: RNNStates,
         episode_starts: th.Tensor,
         guide_actions: th.Tensor | None = None,
+        guide_rows: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor | None]:
-        """``evaluate_actions`` plus ``log π(guide_actions | s)`` (``None`` when no guide actions are given)."""
+        """``evaluate_actions`` plus ``log π(guide_actions | s)`` (``None`` when no guide actions are given).
+
+        ``guide_rows`` (the rows the caller will use) is accepted for the policies that can skip the others; a flat
+        action distribution is cheap enough to evaluate everywhere.
+        """
         latent_pi, latent_vf, _, _ = self._core(obs, lstm_states, episode_starts)
         distribution = self._get_action_dist_from_latent(latent_pi)
         log_prob = distribution.log_prob(actions)

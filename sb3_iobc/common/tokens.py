@@ -28,7 +28,9 @@ padding after a finished sentence) contribute exactly 0 to both.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -140,6 +142,7 @@ class TokenDecoder(nn.Module):
         nn.init.orthogonal_(self.head.weight, gain=0.01)  # near-uniform initial policy, as SB3 does for action nets
         nn.init.zeros_(self.head.bias)
         self.spatial_key = grammar.spatial_key
+        self.spatial_dim = spatial_dim
         self.map_size = map_size
         self.spatial_scale = spatial_scale
         self.spatial: nn.Module | None = None
@@ -162,19 +165,29 @@ class TokenDecoder(nn.Module):
             nn.init.zeros_(self.query.bias)
 
     # ------------------------------------------------------------------ spatial coordinate head
-    def spatial_features(self, obs: Any) -> th.Tensor | None:
-        """``(B, D, N, N)`` full-resolution features of the image the coordinate tokens index, or None."""
+    def spatial_features(self, obs: Any, rows: th.Tensor | None = None) -> th.Tensor | None:
+        """``(B, D, N, N)`` full-resolution features of the image the coordinate tokens index, or None.
+
+        :param rows: ``(B,)`` bool, the rows that need them (e.g. :meth:`coordinate_rows`); the others hold zeros
+        """
         if self.spatial is None or not isinstance(obs, dict) or self.spatial_key not in obs:
             return None
-        return self.spatial(obs[self.spatial_key].float() * self.spatial_scale)
+        image = obs[self.spatial_key]
+        if rows is None:
+            return self.spatial(image.float() * self.spatial_scale)
+        index = rows.nonzero().squeeze(1)
+        n = image.shape[-1]
+        features = th.zeros((image.shape[0], self.spatial_dim, n, n), device=image.device)
+        if not index.numel():
+            return features
+        return features.index_put((index,), self.spatial(image[index].float() * self.spatial_scale))
 
     def _coordinate_logits(self, out: th.Tensor, spatial: th.Tensor, states: th.Tensor, last_x: th.Tensor) -> th.Tensor:
-        """Logits to add to tokens ``0 … N-1``: ``out`` ``(B, [L,] H)``, ``states``/``last_x`` ``(B, [L])``."""
+        """Logits to add to tokens ``0 … N-1`` at B positions: ``out`` ``(B, H)``, ``spatial`` ``(B, D, N, N)``."""
         assert self.query is not None and self.axes is not None
-        q = self.query(out)
-        score = th.einsum("blk,bkyx->blyx", q, spatial) if out.dim() == 3 else th.einsum("bk,bkyx->byx", q, spatial)
+        score = th.einsum("bk,bkyx->byx", self.query(out), spatial)
         along_x = th.logsumexp(score, dim=-2)  # marginal over rows: one logit per column x
-        column = last_x.clamp(0, self.map_size - 1)[..., None, None].expand(*score.shape[:-1], 1)
+        column = last_x.clamp(0, self.map_size - 1)[:, None, None].expand(-1, self.map_size, 1)
         along_y = score.gather(-1, column).squeeze(-1)  # the column of the x just named: one logit per row y
         axes = self.axes[states].unsqueeze(-1)
         coord = th.where(axes == 0, along_x, th.where(axes == 1, along_y, th.zeros_like(along_x)))
@@ -199,17 +212,18 @@ class TokenDecoder(nn.Module):
             return rows & (self.flat_mask_index >= 0)
         return m > 0
 
-    def _row_mask(self, obs_mask: th.Tensor | None, states: th.Tensor) -> th.Tensor:
-        """Grammar AND observation mask for automaton ``states`` of any shape ``(B, ...)`` → ``(B, ..., V)``."""
+    @staticmethod
+    def _with_open_row(obs_mask: th.Tensor | None) -> th.Tensor | None:
+        """The mask rows ``(B, R, V)`` plus a last all-ones row, which mask row -1 ("none") then indexes."""
+        return None if obs_mask is None else th.cat([obs_mask, th.ones_like(obs_mask[:, :1])], dim=1)
+
+    def _row_mask(self, open_mask: th.Tensor | None, states: th.Tensor) -> th.Tensor:
+        """Grammar AND observation mask (:meth:`_with_open_row`) for automaton ``states`` ``(B, ...)`` → ``(B, ..., V)``."""
         allowed = self.allowed[states]
-        if obs_mask is None:
+        if open_mask is None:
             return allowed
-        rows = self.mask_rows[states]
-        padded = th.cat([obs_mask, th.ones_like(obs_mask[:, :1])], dim=1)  # row -1 → the all-ones row
-        rows = th.where(rows < 0, th.full_like(rows, padded.shape[1] - 1), rows)
-        flat_rows = rows.reshape(rows.shape[0], -1)
-        picked = padded.gather(1, flat_rows.unsqueeze(-1).expand(-1, -1, self.vocab_size))
-        return allowed & picked.reshape(*rows.shape, self.vocab_size)
+        batch = th.arange(states.shape[0], device=states.device).reshape(-1, *([1] * (states.dim() - 1)))
+        return allowed & open_mask[batch, self.mask_rows[states]]
 
     # ------------------------------------------------------------------ evaluation (one teacher-forced pass)
     def evaluate(
@@ -217,47 +231,87 @@ class TokenDecoder(nn.Module):
     ) -> tuple[th.Tensor, th.Tensor]:
         """Log-probability and entropy (sum of conditional entropies) of GIVEN sentences ``(B, L)``."""
         token_log_p, entropy = self.per_token(latent, obs_mask, actions, spatial)
+        assert entropy is not None
         return token_log_p.sum(dim=1), entropy.sum(dim=1)
 
-    def per_token(
+    def log_prob(
         self, latent: th.Tensor, obs_mask: th.Tensor | None, actions: th.Tensor, spatial: th.Tensor | None = None
-    ) -> tuple[th.Tensor, th.Tensor]:
-        """``(B, L)`` log-probability of each given token and conditional entropy at each position.
+    ) -> th.Tensor:
+        """Log-probability of GIVEN sentences ``(B, L)`` alone (what the IOBC term needs; no entropy computed)."""
+        return self.per_token(latent, obs_mask, actions, spatial, with_entropy=False)[0].sum(dim=1)
 
-        ``spatial``: :meth:`spatial_features` of the observations (None: no spatial logits).
-        """
+    def walk(self, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """The automaton state before each token of ``(B, L)`` sentences, and the last column ``x`` named before it."""
         tokens = actions.long().clamp(0, self.vocab_size - 1)
-        batch = tokens.shape[0]
-        state = th.full((batch,), self.initial_state, dtype=th.long, device=tokens.device)
-        last_x = th.zeros(batch, dtype=th.long, device=tokens.device)
+        state = th.full(tokens.shape[:1], self.initial_state, dtype=th.long, device=tokens.device)
+        last_x = th.zeros_like(state)
         states, columns = [], []
         for i in range(self.length):  # a loop over L positions of a (B,) gather, never over the batch
             states.append(state)
             columns.append(last_x)
             last_x = self._next_x(state, tokens[:, i], last_x)
             state = self.transitions[state, tokens[:, i]]
-        state_seq = th.stack(states, dim=1)
-        allowed = self._row_mask(obs_mask, state_seq)
-        bos = th.full((batch, 1), self.vocab_size, dtype=th.long, device=tokens.device)
-        inputs = self.embed(th.cat([bos, tokens[:, :-1]], dim=1))
-        h0 = th.tanh(self.init(latent)).unsqueeze(0)
-        out, _ = self.gru(inputs, h0)
-        raw = self.head(out)
-        if spatial is not None and self.axes is not None:
-            # Only the positions where some sentence names a coordinate (elsewhere the spatial logits are 0).
-            where = (self.axes[state_seq] >= 0).any(dim=0).nonzero().squeeze(1)
-            if where.numel():
-                coord = self._coordinate_logits(out[:, where], spatial, state_seq[:, where], th.stack(columns, 1)[:, where])
-                raw = raw.index_add(1, where, coord)
-        logits = th.where(allowed, raw, th.full_like(allowed, MASKED_LOGIT, dtype=out.dtype))
-        log_p = th.log_softmax(logits, dim=-1)
-        token_log_p = log_p.gather(-1, tokens.unsqueeze(-1)).squeeze(-1)
+        return th.stack(states, dim=1), th.stack(columns, dim=1)
+
+    def coordinate_rows(self, actions: th.Tensor) -> th.Tensor:
+        """``(B,)`` bool: the sentences that name a map coordinate (only they need :meth:`spatial_features`)."""
+        if self.axes is None:
+            return th.zeros(actions.shape[:1], dtype=th.bool, device=actions.device)
+        return (self.axes[self.walk(actions)[0]] >= 0).any(dim=1)
+
+    def per_token(
+        self,
+        latent: th.Tensor,
+        obs_mask: th.Tensor | None,
+        actions: th.Tensor,
+        spatial: th.Tensor | None = None,
+        with_entropy: bool = True,
+    ) -> tuple[th.Tensor, th.Tensor | None]:
+        """``(B, L)`` log-probability of each given token and conditional entropy at each position.
+
+        ``spatial``: :meth:`spatial_features` of the observations (None: no spatial logits); only the rows of
+        sentences that name a coordinate are read. ``with_entropy=False`` skips the entropy (returned as None).
+        """
+        tokens = actions.long().clamp(0, self.vocab_size - 1)
+        batch = tokens.shape[0]
+        state_seq, column_seq = self.walk(tokens)
+        allowed = self._row_mask(self._with_open_row(obs_mask), state_seq)
         token_ok = allowed.gather(-1, tokens.unsqueeze(-1)).squeeze(-1)
         forced = allowed.sum(-1) <= 1
-        token_log_p = th.where(forced & token_ok, th.zeros_like(token_log_p), token_log_p)
+        # A position where the automaton and the masks allow one token, and the sentence holds it, adds exactly 0 to
+        # the log-probability and the entropy: only the other ("free") positions are computed, and each sentence
+        # runs the GRU only up to its last free position (a packed sequence). Most of the L positions are padding.
+        free = ~(forced & token_ok)
+        position = th.arange(1, self.length + 1, device=tokens.device)
+        lengths = th.where(free, position, th.zeros_like(position)).amax(dim=1).clamp(min=1)
+        steps = int(lengths.max())
+        bos = th.full((batch, 1), self.vocab_size, dtype=th.long, device=tokens.device)
+        inputs = self.embed(th.cat([bos, tokens[:, : steps - 1]], dim=1))
+        h0 = th.tanh(self.init(latent)).unsqueeze(0)
+        if int(lengths.min()) < steps:
+            packed = nn.utils.rnn.pack_padded_sequence(inputs, lengths.cpu(), batch_first=True, enforce_sorted=False)
+            out = nn.utils.rnn.pad_packed_sequence(self.gru(packed, h0)[0], batch_first=True, total_length=steps)[0]
+        else:
+            out = self.gru(inputs, h0)[0]
+        rows, cols = free.nonzero(as_tuple=True)  # the free positions, flattened
+        hidden = out[rows, cols]
+        raw = self.head(hidden)
+        if spatial is not None and self.axes is not None:
+            at = (self.axes[state_seq[rows, cols]] >= 0).nonzero().squeeze(1)  # free positions naming a coordinate
+            if at.numel():
+                r, c = rows[at], cols[at]
+                coord = self._coordinate_logits(hidden[at], spatial[r], state_seq[r, c], column_seq[r, c])
+                raw = raw.index_add(0, at, coord)
+        allowed, picked = allowed[rows, cols], tokens[rows, cols].unsqueeze(-1)
+        logits = th.where(allowed, raw, th.full_like(allowed, MASKED_LOGIT, dtype=raw.dtype))
+        log_p = th.log_softmax(logits, dim=-1)
+        zeros = th.zeros((batch, self.length), dtype=raw.dtype, device=raw.device)
+        token_log_p = zeros.index_put((rows, cols), log_p.gather(-1, picked).squeeze(-1))
+        if not with_entropy:
+            return token_log_p, None
         entropy = -th.where(allowed, log_p.exp() * log_p, th.zeros_like(log_p)).sum(-1)
-        entropy = th.where(forced, th.zeros_like(entropy), entropy)
-        return token_log_p, entropy
+        entropy = th.where(forced[rows, cols], th.zeros_like(entropy), entropy)  # a forced, disallowed token: 0
+        return token_log_p, zeros.index_put((rows, cols), entropy)
 
     # ------------------------------------------------------------------ generation (loop over L, batched)
     def sample(
@@ -265,37 +319,54 @@ class TokenDecoder(nn.Module):
         latent: th.Tensor,
         obs_mask: th.Tensor | None,
         deterministic: bool = False,
-        spatial: th.Tensor | None = None,
+        spatial: th.Tensor | Callable[[], th.Tensor | None] | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """Sentences ``(B, L)`` with their log-probabilities and entropies, token by token under the masks."""
+        """Sentences ``(B, L)`` with their log-probabilities and entropies, token by token under the masks.
+
+        ``spatial``: :meth:`spatial_features`, or a function that computes them, called only once some sentence
+        reaches a coordinate (so a batch that names no cell never runs the spatial convolutions).
+        """
         batch = latent.shape[0]
         device = latent.device
         state = th.full((batch,), self.initial_state, dtype=th.long, device=device)
-        prev = th.full((batch,), self.vocab_size, dtype=th.long, device=device)
         last_x = th.zeros(batch, dtype=th.long, device=device)
-        h = th.tanh(self.init(latent)).unsqueeze(0)
+        h = th.tanh(self.init(latent))
+        gru: Any = self.gru
+        cell = (gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0, gru.bias_hh_l0)
+        # GRU inputs not consumed yet (the previous tokens; first the begin-of-sentence index). Where every sentence
+        # of the batch has exactly one allowed token, that token adds 0 to the log-probability and the entropy and
+        # needs no logits: the GRU skips the step and catches up over these inputs when logits are next needed.
+        pending = [th.full((batch,), self.vocab_size, dtype=th.long, device=device)]
         tokens, log_prob, entropy = [], th.zeros(batch, device=device), th.zeros(batch, device=device)
+        open_mask = self._with_open_row(obs_mask)
         for _ in range(self.length):
-            out, h = self.gru(self.embed(prev).unsqueeze(1), h)
-            allowed = self._row_mask(obs_mask, state)
-            raw = self.head(out[:, 0])
-            if spatial is not None and self.axes is not None and bool((self.axes[state] >= 0).any()):
-                raw = raw + self._coordinate_logits(out[:, 0], spatial, state, last_x)
-            logits = th.where(allowed, raw, th.full_like(allowed, MASKED_LOGIT, dtype=out.dtype))
-            log_p = th.log_softmax(logits, dim=-1)
-            if deterministic:
-                tok = logits.argmax(dim=-1)
+            allowed = self._row_mask(open_mask, state)
+            count = allowed.sum(-1)
+            if bool((count == 1).all()):
+                tok = allowed.float().argmax(dim=-1)
             else:
-                tok = th.distributions.Categorical(logits=logits).sample()
-            forced = allowed.sum(-1) <= 1
-            step_lp = log_p.gather(-1, tok.unsqueeze(-1)).squeeze(-1)
-            step_ent = -th.where(allowed, log_p.exp() * log_p, th.zeros_like(log_p)).sum(-1)
-            log_prob = log_prob + th.where(forced, th.zeros_like(step_lp), step_lp)
-            entropy = entropy + th.where(forced, th.zeros_like(step_ent), step_ent)
+                inputs = self.embed(th.stack(pending, dim=1))
+                for j in range(inputs.shape[1]):  # one GRU cell step per input (the GRU's own weights and math)
+                    h = th.gru_cell(inputs[:, j], h, *cell)
+                pending = []
+                raw = self.head(h)
+                if spatial is not None and self.axes is not None and bool((self.axes[state] >= 0).any()):
+                    spatial = spatial() if callable(spatial) else spatial
+                    if spatial is not None:
+                        raw = raw + self._coordinate_logits(h, spatial, state, last_x)
+                logits = th.where(allowed, raw, th.full_like(allowed, MASKED_LOGIT, dtype=raw.dtype))
+                log_p = th.log_softmax(logits, dim=-1)
+                p = log_p.exp()
+                tok = logits.argmax(dim=-1) if deterministic else th.multinomial(p, 1).squeeze(1)
+                forced = count <= 1
+                step_lp = log_p.gather(-1, tok.unsqueeze(-1)).squeeze(-1)
+                step_ent = -th.where(allowed, p * log_p, th.zeros_like(log_p)).sum(-1)
+                log_prob = log_prob + th.where(forced, th.zeros_like(step_lp), step_lp)
+                entropy = entropy + th.where(forced, th.zeros_like(step_ent), step_ent)
             tokens.append(tok)
+            pending.append(tok)
             last_x = self._next_x(state, tok, last_x)
             state = self.transitions[state, tok]
-            prev = tok
         return th.stack(tokens, dim=1), log_prob, entropy
 
 
@@ -303,19 +374,19 @@ class TokenSentenceDistribution:
     """The policy's action distribution for one batch of states (SB3's ``Distribution`` calling convention).
 
     ``log_prob`` and ``entropy`` are evaluated along the given (or last sampled) sentences; see the module doc.
+    ``obs``: the observations, from which the spatial head's features are computed when (and where) needed.
     """
 
-    def __init__(
-        self, decoder: TokenDecoder, latent: th.Tensor, obs_mask: th.Tensor | None, spatial: th.Tensor | None = None
-    ) -> None:
+    def __init__(self, decoder: TokenDecoder, latent: th.Tensor, obs_mask: th.Tensor | None, obs: Any = None) -> None:
         self.decoder = decoder
         self.latent = latent
         self.obs_mask = obs_mask
-        self.spatial = spatial
+        self.obs = obs
         self._last_entropy: th.Tensor | None = None
 
     def get_actions(self, deterministic: bool = False) -> th.Tensor:
-        actions, _, self._last_entropy = self.decoder.sample(self.latent, self.obs_mask, deterministic, self.spatial)
+        spatial = partial(self.decoder.spatial_features, self.obs)  # computed once a sentence names a cell
+        actions, _, self._last_entropy = self.decoder.sample(self.latent, self.obs_mask, deterministic, spatial)
         return actions
 
     def sample(self) -> th.Tensor:
@@ -325,7 +396,8 @@ class TokenSentenceDistribution:
         return self.get_actions(True)
 
     def log_prob(self, actions: th.Tensor) -> th.Tensor:
-        log_prob, self._last_entropy = self.decoder.evaluate(self.latent, self.obs_mask, actions, self.spatial)
+        spatial = self.decoder.spatial_features(self.obs, self.decoder.coordinate_rows(actions))
+        log_prob, self._last_entropy = self.decoder.evaluate(self.latent, self.obs_mask, actions, spatial)
         return log_prob
 
     def entropy(self) -> th.Tensor | None:

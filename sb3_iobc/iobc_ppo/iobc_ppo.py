@@ -177,7 +177,9 @@ class IOBCRecurrentPPO(RecurrentPPO):
         guided = (data.has_guide > 0) & mask
         beta = float(self.iobc_beta)
         with_guide = beta > 0 and bool(guided.any())  # at β = 0 the guide's log-probability is never computed
-        values, log_prob, entropy, guide_log_prob = self._evaluate(data, actions, guide_actions if with_guide else None)
+        values, log_prob, entropy, guide_log_prob = self._evaluate(
+            data, actions, guide_actions if with_guide else None, guided
+        )
         values = values.flatten()
 
         # --- PPO, exactly as sb3-contrib's RecurrentPPO.train ---
@@ -215,12 +217,17 @@ class IOBCRecurrentPPO(RecurrentPPO):
         return loss, float(approx_kl_div)
 
     def _evaluate(
-        self, data: IOBCRecurrentRolloutBufferSamples, actions: th.Tensor, guide_actions: th.Tensor | None
+        self,
+        data: IOBCRecurrentRolloutBufferSamples,
+        actions: th.Tensor,
+        guide_actions: th.Tensor | None,
+        guided: th.Tensor,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor | None]:
+        """Values, log π(a), entropy and log π(a_guide) (valid on the ``guided`` rows; None without guide actions)."""
         policy: Any = self.policy  # a RecurrentActorCriticPolicy (SB3 types it as the feed-forward base)
         evaluate = getattr(policy, "evaluate_actions_with_guide", None)
         if evaluate is not None:
-            return evaluate(data.observations, actions, data.lstm_states, data.episode_starts, guide_actions)
+            return evaluate(data.observations, actions, data.lstm_states, data.episode_starts, guide_actions, guided)
         values, log_prob, entropy = policy.evaluate_actions(data.observations, actions, data.lstm_states, data.episode_starts)
         guide_log_prob = None
         if guide_actions is not None:

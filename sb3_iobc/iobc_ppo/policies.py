@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -128,7 +129,7 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         latent_pi, latent_vf, states_pi, states_vf = self._core(obs, lstm_states, episode_starts)
         decoder = self.decoder
         actions, log_prob, _ = decoder.sample(
-            latent_pi, decoder.observation_mask(obs), deterministic, decoder.spatial_features(obs)
+            latent_pi, decoder.observation_mask(obs), deterministic, partial(decoder.spatial_features, obs)
         )
         return actions, self.value_net(latent_vf), log_prob, RNNStates(states_pi, states_vf)
 
@@ -139,7 +140,7 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         latent_pi, states = process_sequence(features, lstm_states, episode_starts, self.lstm_actor)
         latent_pi = self.mlp_extractor.forward_actor(latent_pi)
         decoder = self.decoder
-        dist = TokenSentenceDistribution(decoder, latent_pi, decoder.observation_mask(obs), decoder.spatial_features(obs))
+        dist = TokenSentenceDistribution(decoder, latent_pi, decoder.observation_mask(obs), obs)
         return dist, states
 
     def evaluate_actions_with_guide(
@@ -149,24 +150,41 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         lstm_states: RNNStates,
         episode_starts: th.Tensor,
         guide_actions: th.Tensor | None = None,
+        guide_rows: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor | None]:
+        """Values, log π(a), entropy and log π(a_guide) from one pass of the encoder, the LSTM core and the decoder.
+
+        :param guide_rows: ``(B,)`` bool, the rows whose guide log-probability the caller uses (default: all). The
+            guide's sentence gets its own teacher-forced decoder pass only on those rows, and only where it differs
+            from the agent's: an identical sentence has the agent's log-probability, gradient included. Rows outside
+            ``guide_rows`` hold 0.
+        """
         latent_pi, latent_vf, _, _ = self._core(obs, lstm_states, episode_starts)
         decoder = self.decoder
-        mask, spatial = decoder.observation_mask(obs), decoder.spatial_features(obs)
-        if guide_actions is None:
-            log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial)
+        mask = decoder.observation_mask(obs)
+        needs_image = decoder.coordinate_rows(actions)  # the spatial head's convolutions only where a cell is named
+        differ = None
+        if guide_actions is not None:
+            guide_actions = guide_actions.to(actions.dtype)
+            rows = th.ones_like(needs_image) if guide_rows is None else guide_rows.bool()
+            same = (guide_actions == actions).all(dim=1)
+            differ = rows & ~same
+            needs_image = needs_image | (differ & decoder.coordinate_rows(guide_actions))
+        spatial = decoder.spatial_features(obs, needs_image)
+        log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial)
+        if guide_actions is None or differ is None:
             return self.value_net(latent_vf), log_prob, entropy, None
-        # The agent's and the guide's sentences in one teacher-forced pass over a doubled batch (same numbers as two
-        # passes, one call's overhead instead of two).
-        n = actions.shape[0]
-
-        def twice(x: th.Tensor | None) -> th.Tensor | None:
-            return None if x is None else th.cat([x, x], dim=0)
-
-        both_lp, both_ent = decoder.evaluate(
-            th.cat([latent_pi, latent_pi]), twice(mask), th.cat([actions, guide_actions.to(actions.dtype)]), twice(spatial)
-        )
-        return self.value_net(latent_vf), both_lp[:n], both_ent[:n], both_lp[n:]
+        guide_log_prob = th.where(rows & same, log_prob, th.zeros_like(log_prob))
+        index = differ.nonzero().squeeze(1)
+        if index.numel():
+            own = decoder.log_prob(
+                latent_pi[index],
+                None if mask is None else mask[index],
+                guide_actions[index],
+                None if spatial is None else spatial[index],
+            )
+            guide_log_prob = guide_log_prob.index_put((index,), own)
+        return self.value_net(latent_vf), log_prob, entropy, guide_log_prob
 
 
 __all__ = ["AutoregressiveLstmPolicy", "CnnLstmPolicy", "MlpLstmPolicy", "MultiInputLstmPolicy"]
