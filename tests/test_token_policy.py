@@ -108,6 +108,19 @@ def test_one_sentence_at_a_time_skips_forced_steps_exactly(spatial_head: bool) -
     assert sum(" x " in t for t in texts) > 5, texts  # a forced "y" in mid-sentence, then a free coordinate
 
 
+def test_spatial_features_of_some_rows_equal_the_full_computation() -> None:
+    dec = _spatial_decoder(6)
+    assert dec.spatial_key is not None
+    obs = {dec.spatial_key: th.randint(0, 256, (5, 3, 32, 32), dtype=th.uint8)}
+    full = dec.spatial_features(obs)
+    rows = th.tensor([True, False, True, False, False])
+    some = dec.spatial_features(obs, rows)
+    assert full is not None and some is not None and some.shape == full.shape
+    assert th.allclose(some[rows], full[rows], atol=1e-6) and not some[~rows].any()
+    move = th.as_tensor(np.stack([LANG.from_text("own_entity 0 move x 3 y 4"), LANG.from_text("own_entity 0 hide")]))
+    assert dec.coordinate_rows(move).tolist() == [True, False]
+
+
 def test_spatial_head_points_at_the_cell_of_its_score_map() -> None:
     """x is the column marginal of the score map, y the row within the column of the x just named."""
     dec = _spatial_decoder(3)

@@ -177,10 +177,9 @@ class TokenDecoder(nn.Module):
             return self.spatial(image.float() * self.spatial_scale)
         index = rows.nonzero().squeeze(1)
         n = image.shape[-1]
-        features = th.zeros((image.shape[0], self.spatial_dim, n, n), device=image.device)
-        if not index.numel():
-            return features
-        return features.index_put((index,), self.spatial(image[index].float() * self.spatial_scale))
+        computed = self.spatial(image[index].float() * self.spatial_scale)
+        features = computed.new_zeros((image.shape[0], self.spatial_dim, n, n))
+        return features.index_put((index,), computed) if index.numel() else features
 
     def _coordinate_logits(self, out: th.Tensor, spatial: th.Tensor, states: th.Tensor, last_x: th.Tensor) -> th.Tensor:
         """Logits to add to tokens ``0 … N-1`` at B positions: ``out`` ``(B, H)``, ``spatial`` ``(B, D, N, N)``."""
@@ -338,10 +337,13 @@ class TokenDecoder(nn.Module):
         # needs no logits: the GRU skips the step and catches up over these inputs when logits are next needed.
         pending = [th.full((batch,), self.vocab_size, dtype=th.long, device=device)]
         tokens, log_prob, entropy = [], th.zeros(batch, device=device), th.zeros(batch, device=device)
+        # The combined mask of every automaton state for each row, built once: (B, S, V), and its token counts.
         open_mask = self._with_open_row(obs_mask)
+        table = self.allowed.expand(batch, -1, -1) if open_mask is None else self.allowed & open_mask[:, self.mask_rows]
+        counts = table.sum(-1)
+        rows = th.arange(batch, device=device)
         for _ in range(self.length):
-            allowed = self._row_mask(open_mask, state)
-            count = allowed.sum(-1)
+            allowed, count = table[rows, state], counts[rows, state]
             if bool((count == 1).all()):
                 tok = allowed.float().argmax(dim=-1)
             else:
