@@ -163,18 +163,18 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         decoder = self.decoder
         mask = decoder.observation_mask(obs)
         needs_image = decoder.coordinate_rows(actions)  # the spatial head's convolutions only where a cell is named
-        differ = None
+        shared = differ = None  # the guide's rows whose sentence equals the agent's / differs from it
         if guide_actions is not None:
             guide_actions = guide_actions.to(actions.dtype)
             rows = th.ones_like(needs_image) if guide_rows is None else guide_rows.bool()
             same = (guide_actions == actions).all(dim=1)
-            differ = rows & ~same
+            shared, differ = rows & same, rows & ~same
             needs_image = needs_image | (differ & decoder.coordinate_rows(guide_actions))
         spatial = decoder.spatial_features(obs, needs_image)
         log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial)
-        if guide_actions is None or differ is None:
+        if guide_actions is None or shared is None or differ is None:
             return self.value_net(latent_vf), log_prob, entropy, None
-        guide_log_prob = th.where(rows & same, log_prob, th.zeros_like(log_prob))
+        guide_log_prob = th.where(shared, log_prob, th.zeros_like(log_prob))
         index = differ.nonzero().squeeze(1)
         if index.numel():
             own = decoder.log_prob(
