@@ -13,6 +13,8 @@ $PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants b
 # decay-length and beta ablations (Fig. 5, 6) with the spatial head.
 $PY -m sb3_iobc.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc baseline --checkpoint-every 5000 \
   --out experiments/out/spatial_head_6d35bb7
+$PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants baseline --checkpoint-every 5000 \
+  --out experiments/out/spatial_head_6d35bb7_baseline80k
 $PY -m sb3_iobc.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
   --checkpoint-every 5000 --out experiments/out/ablations_spatial_head
 # The first round, made before the spatial head existed: the same policy without it.
