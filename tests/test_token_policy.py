@@ -118,7 +118,7 @@ def test_spatial_features_of_some_rows_equal_the_full_computation() -> None:
     assert full is not None and some is not None and some.shape == full.shape
     assert th.allclose(some[rows], full[rows], atol=1e-6) and not some[~rows].any()
     move = th.as_tensor(np.stack([LANG.from_text("own_entity 0 move x 3 y 4"), LANG.from_text("own_entity 0 hide")]))
-    assert dec.coordinate_rows(move).tolist() == [True, False]
+    assert dec.coordinate_rows(dec.walk(move)[0]).tolist() == [True, False]
 
 
 def test_spatial_head_points_at_the_cell_of_its_score_map() -> None:

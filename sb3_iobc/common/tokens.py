@@ -226,18 +226,28 @@ class TokenDecoder(nn.Module):
 
     # ------------------------------------------------------------------ evaluation (one teacher-forced pass)
     def evaluate(
-        self, latent: th.Tensor, obs_mask: th.Tensor | None, actions: th.Tensor, spatial: th.Tensor | None = None
+        self,
+        latent: th.Tensor,
+        obs_mask: th.Tensor | None,
+        actions: th.Tensor,
+        spatial: th.Tensor | None = None,
+        walked: tuple[th.Tensor, th.Tensor] | None = None,
     ) -> tuple[th.Tensor, th.Tensor]:
         """Log-probability and entropy (sum of conditional entropies) of GIVEN sentences ``(B, L)``."""
-        token_log_p, entropy = self.per_token(latent, obs_mask, actions, spatial)
+        token_log_p, entropy = self.per_token(latent, obs_mask, actions, spatial, walked=walked)
         assert entropy is not None
         return token_log_p.sum(dim=1), entropy.sum(dim=1)
 
     def log_prob(
-        self, latent: th.Tensor, obs_mask: th.Tensor | None, actions: th.Tensor, spatial: th.Tensor | None = None
+        self,
+        latent: th.Tensor,
+        obs_mask: th.Tensor | None,
+        actions: th.Tensor,
+        spatial: th.Tensor | None = None,
+        walked: tuple[th.Tensor, th.Tensor] | None = None,
     ) -> th.Tensor:
         """Log-probability of GIVEN sentences ``(B, L)`` alone (what the IOBC term needs; no entropy computed)."""
-        return self.per_token(latent, obs_mask, actions, spatial, with_entropy=False)[0].sum(dim=1)
+        return self.per_token(latent, obs_mask, actions, spatial, False, walked)[0].sum(dim=1)
 
     def walk(self, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """The automaton state before each token of ``(B, L)`` sentences, and the last column ``x`` named before it."""
@@ -252,11 +262,14 @@ class TokenDecoder(nn.Module):
             state = self.transitions[state, tokens[:, i]]
         return th.stack(states, dim=1), th.stack(columns, dim=1)
 
-    def coordinate_rows(self, actions: th.Tensor) -> th.Tensor:
-        """``(B,)`` bool: the sentences that name a map coordinate (only they need :meth:`spatial_features`)."""
+    def coordinate_rows(self, states: th.Tensor) -> th.Tensor:
+        """``(B,)`` bool: the sentences that name a map coordinate (only they need :meth:`spatial_features`).
+
+        ``states``: the ``(B, L)`` automaton states of the sentences, the first result of :meth:`walk`.
+        """
         if self.axes is None:
-            return th.zeros(actions.shape[:1], dtype=th.bool, device=actions.device)
-        return (self.axes[self.walk(actions)[0]] >= 0).any(dim=1)
+            return th.zeros(states.shape[:1], dtype=th.bool, device=states.device)
+        return (self.axes[states] >= 0).any(dim=1)
 
     def per_token(
         self,
@@ -265,15 +278,17 @@ class TokenDecoder(nn.Module):
         actions: th.Tensor,
         spatial: th.Tensor | None = None,
         with_entropy: bool = True,
+        walked: tuple[th.Tensor, th.Tensor] | None = None,
     ) -> tuple[th.Tensor, th.Tensor | None]:
         """``(B, L)`` log-probability of each given token and conditional entropy at each position.
 
         ``spatial``: :meth:`spatial_features` of the observations (None: no spatial logits); only the rows of
         sentences that name a coordinate are read. ``with_entropy=False`` skips the entropy (returned as None).
+        ``walked``: :meth:`walk` of ``actions``, when the caller has it already.
         """
         tokens = actions.long().clamp(0, self.vocab_size - 1)
         batch = tokens.shape[0]
-        state_seq, column_seq = self.walk(tokens)
+        state_seq, column_seq = self.walk(tokens) if walked is None else walked
         allowed = self._row_mask(self._with_open_row(obs_mask), state_seq)
         token_ok = allowed.gather(-1, tokens.unsqueeze(-1)).squeeze(-1)
         forced = allowed.sum(-1) <= 1
@@ -398,8 +413,9 @@ class TokenSentenceDistribution:
         return self.get_actions(True)
 
     def log_prob(self, actions: th.Tensor) -> th.Tensor:
-        spatial = self.decoder.spatial_features(self.obs, self.decoder.coordinate_rows(actions))
-        log_prob, self._last_entropy = self.decoder.evaluate(self.latent, self.obs_mask, actions, spatial)
+        walked = self.decoder.walk(actions)
+        spatial = self.decoder.spatial_features(self.obs, self.decoder.coordinate_rows(walked[0]))
+        log_prob, self._last_entropy = self.decoder.evaluate(self.latent, self.obs_mask, actions, spatial, walked)
         return log_prob
 
     def entropy(self) -> th.Tensor | None:

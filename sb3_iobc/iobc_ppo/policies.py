@@ -162,17 +162,19 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         latent_pi, latent_vf, _, _ = self._core(obs, lstm_states, episode_starts)
         decoder = self.decoder
         mask = decoder.observation_mask(obs)
-        needs_image = decoder.coordinate_rows(actions)  # the spatial head's convolutions only where a cell is named
-        shared = differ = None  # the guide's rows whose sentence equals the agent's / differs from it
+        walked = decoder.walk(actions)
+        needs_image = decoder.coordinate_rows(walked[0])  # the spatial head's convolutions only where a cell is named
+        shared = differ = guide_walked = None  # the guide's rows whose sentence equals the agent's / differs from it
         if guide_actions is not None:
             guide_actions = guide_actions.to(actions.dtype)
             rows = th.ones_like(needs_image) if guide_rows is None else guide_rows.bool()
             same = (guide_actions == actions).all(dim=1)
             shared, differ = rows & same, rows & ~same
-            needs_image = needs_image | (differ & decoder.coordinate_rows(guide_actions))
+            guide_walked = decoder.walk(guide_actions)
+            needs_image = needs_image | (differ & decoder.coordinate_rows(guide_walked[0]))
         spatial = decoder.spatial_features(obs, needs_image)
-        log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial)
-        if guide_actions is None or shared is None or differ is None:
+        log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial, walked)
+        if guide_actions is None or guide_walked is None or shared is None or differ is None:
             return self.value_net(latent_vf), log_prob, entropy, None
         guide_log_prob = th.where(shared, log_prob, th.zeros_like(log_prob))
         index = differ.nonzero().squeeze(1)
@@ -182,6 +184,7 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
                 None if mask is None else mask[index],
                 guide_actions[index],
                 None if spatial is None else spatial[index],
+                (guide_walked[0][index], guide_walked[1][index]),
             )
             guide_log_prob = guide_log_prob.index_put((index,), own)
         return self.value_net(latent_vf), log_prob, entropy, guide_log_prob
