@@ -320,10 +320,12 @@ class Simulation:
         if goal is None or goal == u.cell:
             u.move_points = 0.0
             return
-        dist, pred = self.terrain.distances_to(goal[1] * self.size + goal[0])
+        target = goal[1] * self.size + goal[0]
         u.move_points = min(u.move_points + u.kind.speed, 2.0 * u.kind.speed + 2.0)
         for _ in range(4):
             here = u.y * self.size + u.x
+            # The field only has to reach as far as this unit (and the neighbours it may sidestep to).
+            dist, pred = self.terrain.distances_to(target, near=here, margin=SIDESTEP_SLACK)
             nxt = int(pred[here])
             if nxt < 0 or not math.isfinite(dist[here]):
                 return

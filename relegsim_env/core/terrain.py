@@ -9,12 +9,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
+
+from relegsim_env.core import kernels
 
 INF = math.inf
 
@@ -139,8 +138,9 @@ class Terrain:
         self.cover = COVER[self.field]
         self.concealment = CONCEALMENT[self.field]
         self.los_block = LOS_BLOCK[self.field]
-        self._graph = self._movement_graph()
-        self._distance_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._nbr, self._step_cost = kernels.movement_table(self.move_cost, True)
+        self._step_range = kernels.step_range(self._nbr, self._step_cost)
+        self._distance_cache: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
         self._los_cache: dict[int, bool] = {}
         self._view_cache: dict[tuple[int, int], np.ndarray] = {}
         ys, xs = np.mgrid[0:n, 0:n]
@@ -148,19 +148,24 @@ class Terrain:
         self._grid_x = xs
 
     # ------------------------------------------------------------------ movement
-    def _movement_graph(self) -> csr_matrix:
-        return grid_graph(self.move_cost, diagonal=True)
+    def distances_to(self, cell: int, near: int | None = None, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Path costs from every cell to ``cell`` and each cell's next step towards it (-9999: none). Cached.
 
-    def distances_to(self, cell: int) -> tuple[np.ndarray, np.ndarray]:
-        """Path costs from every cell to ``cell`` and each cell's next step towards it (-9999: none). Cached."""
+        With ``near`` the field only needs to be exact up to the cost of cell ``near`` plus ``margin`` (a unit
+        at ``near`` walking towards ``cell`` reads nothing farther); cells beyond that may read ``inf``. Every
+        value it does hold equals the complete field's, so callers see the same paths either way.
+        """
         hit = self._distance_cache.get(cell)
-        if hit is None:
-            dist, pred = dijkstra(self._graph, directed=True, indices=cell, return_predecessors=True)
-            if len(self._distance_cache) > 256:
-                self._distance_cache.clear()
-            hit = (dist, pred)
-            self._distance_cache[cell] = hit
-        return hit
+        if hit is not None and (
+            hit[2] == INF or (near is not None and hit[0][near] + margin < hit[2])  # inf + margin < bound is False
+        ):
+            return hit[0], hit[1]
+        stop = -1 if near is None else near
+        dist, pred, bound = kernels.shortest_paths(self._nbr, self._step_cost, *self._step_range, cell, stop, margin)
+        if len(self._distance_cache) > 256:
+            self._distance_cache.clear()
+        self._distance_cache[cell] = (dist, pred, bound)
+        return dist, pred
 
     def nearest_passable(self, x: int, y: int) -> tuple[int, int]:
         """The passable cell closest (straight line) to ``(x, y)``."""
@@ -173,55 +178,34 @@ class Terrain:
 
     def reachable_from(self, x: int, y: int) -> np.ndarray:
         """Boolean raster of cells a ground unit can reach from ``(x, y)``."""
-        dist, _ = self.distances_to(y * self.size + x)
-        return np.isfinite(dist).reshape(self.size, self.size)
+        return kernels.flood_fill(self._nbr, y * self.size + x).reshape(self.size, self.size)
 
     # ------------------------------------------------------------------ sight
     def line_of_sight(self, ax: int, ay: int, bx: int, by: int) -> bool:
-        """Whether an observer at ``a`` sees cell ``b`` (forest/urban in between and higher ground block). Cached."""
+        """Whether an observer at ``a`` sees cell ``b`` (forest/urban in between and higher ground block). Cached.
+
+        The rule is :func:`relegsim_env.core.kernels.line_of_sight`; sight is symmetric, so one entry serves both
+        directions.
+        """
         n2 = self.size * self.size
         a, b = ay * self.size + ax, by * self.size + bx
         key = a * n2 + b if a <= b else b * n2 + a
         hit = self._los_cache.get(key)
         if hit is None:
-            hit = bool(self._visible_cells(ax, ay, np.array([bx]), np.array([by]))[0])
+            if a > b:  # always trace from the lower cell, so the cached answer does not depend on who asked first
+                ax, ay, bx, by = bx, by, ax, ay
+            hit = bool(kernels.line_of_sight(self.los_block, self.elevation, ax, ay, bx, by))
             if len(self._los_cache) > 200_000:
                 self._los_cache.clear()
             self._los_cache[key] = hit
         return hit
-
-    def _visible_cells(self, ax: int, ay: int, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
-        """Vectorized line of sight from one observer to many cells, sampled along each line."""
-        length = np.maximum(np.abs(bx - ax), np.abs(by - ay))
-        steps = int(length.max()) if length.size else 0
-        if steps <= 1:
-            return np.ones(bx.shape, dtype=bool)
-        t = (np.arange(1, steps) / steps)[None, :]  # interior samples only
-        # Scale every line to its own length so short lines are not over-sampled past their end.
-        frac = t * (steps / np.maximum(length, 1))[:, None]
-        inside = frac < 1.0
-        px = np.rint(ax + (bx - ax)[:, None] * frac).astype(np.int64).clip(0, self.size - 1)
-        py = np.rint(ay + (by - ay)[:, None] * frac).astype(np.int64).clip(0, self.size - 1)
-        block = np.where(inside, self.los_block[py, px], 0.0).sum(axis=1)
-        h0 = self.elevation[ay, ax] + EYE_HEIGHT
-        h1 = self.elevation[by, bx] + EYE_HEIGHT
-        line_h = h0 + (h1 - h0)[:, None] * np.minimum(frac, 1.0)
-        above = np.where(inside, self.elevation[py, px] > line_h + 0.01, False).any(axis=1)
-        return (block < 1.0) & ~above
 
     def view(self, x: int, y: int, radius: int) -> np.ndarray:
         """Boolean raster of the cells seen from ``(x, y)`` within ``radius``. Cached per cell and radius."""
         key = (y * self.size + x, radius)
         hit = self._view_cache.get(key)
         if hit is None:
-            n = self.size
-            y0, y1, x0, x1 = max(0, y - radius), min(n, y + radius + 1), max(0, x - radius), min(n, x + radius + 1)
-            gy, gx = self._grid_y[y0:y1, x0:x1].ravel(), self._grid_x[y0:y1, x0:x1].ravel()
-            near = (gx - x) ** 2 + (gy - y) ** 2 <= radius * radius
-            gx, gy = gx[near], gy[near]
-            seen = self._visible_cells(x, y, gx, gy)
-            hit = np.zeros((n, n), dtype=bool)
-            hit[gy[seen], gx[seen]] = True
+            hit = kernels.view_shed(self.los_block, self.elevation, x, y, radius)
             if len(self._view_cache) > 4096:
                 self._view_cache.clear()
             self._view_cache[key] = hit
@@ -248,40 +232,13 @@ class Terrain:
         raise ValueError(f"unsupported terrain file {path.name!r}: use a .npy of field codes or a .png")
 
 
-@lru_cache(maxsize=8)
-def _grid_structure(n: int, diagonal: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """CSR layout of the ``n x n`` grid graph (both directions of every edge), built once per size."""
-    idx = np.arange(n * n).reshape(n, n)
-    heads, tails, lengths = [], [], []
-    steps = ((0, 1), (1, 0), (1, 1), (1, -1)) if diagonal else ((0, 1), (1, 0))
-    for dy, dx in steps:
-        a = idx[0 : n - dy, max(0, -dx) : n - max(0, dx)].ravel()
-        b = idx[dy:n, max(0, dx) : n + min(0, dx)].ravel()
-        heads += [a, b]
-        tails += [b, a]
-        lengths += [np.full(a.size, math.hypot(dy, dx))] * 2
-    head, tail, length = np.concatenate(heads), np.concatenate(tails), np.concatenate(lengths)
-    order = np.lexsort((tail, head))
-    head, tail, length = head[order], tail[order], length[order]
-    indptr = np.searchsorted(head, np.arange(n * n + 1)).astype(np.int32)
-    return indptr, tail.astype(np.int32), head, tail, length
-
-
-def grid_graph(cost: np.ndarray, diagonal: bool = True) -> csr_matrix:
-    """Grid graph: an edge costs the mean of both cells' entry costs times the step length (inf: no passage)."""
-    n = cost.shape[0]
-    indptr, indices, head, tail, length = _grid_structure(n, diagonal)
-    flat = cost.ravel()
-    weights = 0.5 * (flat[head] + flat[tail]) * length
-    return csr_matrix((weights, indices, indptr), shape=(n * n, n * n))
-
-
 def _carve_road(field: np.ndarray, elevation: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> None:
     """Lay a road along the cheapest 4-connected route between two cells; water on the way becomes a bridge."""
     n = field.shape[0]
     cost = np.where(field == WATER, 12.0, MOVE_COST[np.where(field == WATER, OPEN, field)]) + 2.0 * elevation
     s, g = start[1] * n + start[0], goal[1] * n + goal[0]
-    _, pred = dijkstra(grid_graph(cost, diagonal=False), directed=True, indices=g, return_predecessors=True)
+    nbr, step_cost = kernels.movement_table(cost, False)
+    _, pred, _ = kernels.shortest_paths(nbr, step_cost, *kernels.step_range(nbr, step_cost), g, s, 0.0)
     k = s
     while k >= 0:
         field[k // n, k % n] = ROAD

@@ -1,0 +1,204 @@
+"""The compiled inner loops of the simulation: shortest paths, reachability and line of sight on the grid.
+
+These are the only parts whose cost grows with the map (every new move goal needs a distance field over up to
+4096 cells, every sensor a view shed), so they are compiled with numba; everything else stays plain Python over
+a few dozen units. Each function is a plain array-in, array-out routine so it can be read and tested on its own.
+The results do not depend on what was computed before (no hidden state), which keeps episodes deterministic.
+
+The movement graph is a fixed-degree neighbour table: ``nbr[c, k]`` is the k-th neighbour of flat cell
+``c = y * n + x`` (``-1``: off the map or impassable) and ``w[c, k]`` the cost of that step, the mean of both
+cells' entry costs times the step length (1 or sqrt 2).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+SQRT2 = math.sqrt(2.0)
+# Neighbour order: the four straight steps, then the four diagonals.
+_DX = np.array([1, 0, -1, 0, 1, -1, -1, 1], dtype=np.int64)
+_DY = np.array([0, 1, 0, -1, 1, 1, -1, -1], dtype=np.int64)
+
+
+@numba.njit(cache=True)
+def movement_table(cost: np.ndarray, diagonal: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The neighbour table ``(nbr, w)`` of a square ``cost`` raster (``inf``: impassable), 8- or 4-connected."""
+    n = cost.shape[0]
+    k_max = 8 if diagonal else 4
+    nbr = np.full((n * n, k_max), -1, dtype=np.int32)
+    w = np.full((n * n, k_max), np.inf)
+    for y in range(n):
+        for x in range(n):
+            cu = cost[y, x]
+            if cu == np.inf:
+                continue
+            for k in range(k_max):
+                nx = x + _DX[k]
+                ny = y + _DY[k]
+                if nx < 0 or ny < 0 or nx >= n or ny >= n:
+                    continue
+                cv = cost[ny, nx]
+                if cv == np.inf:
+                    continue
+                nbr[y * n + x, k] = ny * n + nx
+                w[y * n + x, k] = 0.5 * (cu + cv) * (SQRT2 if k >= 4 else 1.0)
+    return nbr, w
+
+
+@numba.njit(cache=True)
+def shortest_paths(
+    nbr: np.ndarray, w: np.ndarray, w_min: float, w_max: float, goal: int, stop: int, extra: float
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Path costs to ``goal`` and each cell's next step towards it (``-9999``: none), by Dijkstra's algorithm.
+
+    With ``stop < 0`` every cell is settled. Otherwise the search ends once cell ``stop`` is settled and every
+    cell whose cost is at most ``dist[stop] + extra`` too; cells left unsettled read ``inf``, and the returned
+    bound is the cost up to which the field is exact (``inf`` when complete). Settled cells get exactly the
+    values of the complete search, whatever the bound, because the search visits cells in the same order.
+
+    The queue is a bucket queue whose bucket width is just below the cheapest step: no cell can improve another
+    of its own bucket, so each bucket is final when it is reached (Dinitz/Dial), and cells within a bucket are
+    taken first in, first out, which makes ties deterministic. ``w_min`` / ``w_max``: the cheapest and dearest
+    step of the table (:func:`step_range`).
+    """
+    n_cells, k_max = nbr.shape
+    dist = np.full(n_cells, np.inf)
+    pred = np.full(n_cells, -9999, dtype=np.int32)
+    done = np.zeros(n_cells, dtype=np.bool_)
+    dist[goal] = 0.0
+    if w_min == np.inf:  # no step anywhere: only the goal itself
+        return dist, pred, np.inf
+    inv = 1.0 / (0.999 * w_min)
+    n_buckets = 1
+    while n_buckets < int(w_max * inv) + 2:  # pending costs span at most one step: a ring of buckets suffices
+        n_buckets *= 2
+    ring = n_buckets - 1
+    head = np.full(n_buckets, -1, dtype=np.int32)
+    tail = np.full(n_buckets, -1, dtype=np.int32)
+    # Entries of the bucket lists (a cell is entered again each time its cost improves; stale entries are skipped).
+    cap = n_cells * (k_max + 1) + 1
+    entry_cell = np.empty(cap, dtype=np.int32)
+    entry_next = np.empty(cap, dtype=np.int32)
+    entry_cell[0] = goal
+    entry_next[0] = -1
+    head[0] = tail[0] = 0
+    used = 1
+    pending = 1
+    b = 0
+    limit = np.inf
+    while pending > 0:
+        if stop >= 0 and done[stop] and b / inv > limit:
+            break
+        e = head[b & ring]
+        head[b & ring] = tail[b & ring] = -1
+        while e >= 0:
+            u = entry_cell[e]
+            pending -= 1
+            du = dist[u]
+            if not done[u] and int(du * inv) == b:
+                done[u] = True
+                if u == stop:
+                    limit = du + extra
+                for k in range(k_max):
+                    v = nbr[u, k]
+                    if v < 0 or done[v]:
+                        continue
+                    nd = du + w[u, k]
+                    if nd < dist[v]:
+                        dist[v] = nd
+                        pred[v] = u
+                        s = int(nd * inv) & ring
+                        entry_cell[used] = v
+                        entry_next[used] = -1
+                        if head[s] < 0:
+                            head[s] = used
+                        else:
+                            entry_next[tail[s]] = used
+                        tail[s] = used
+                        used += 1
+                        pending += 1
+            e = entry_next[e]  # (a step costs more than a bucket's width: nothing joins the bucket being taken)
+        b += 1
+    if pending == 0:
+        return dist, pred, np.inf
+    for c in range(n_cells):
+        if not done[c]:
+            dist[c] = np.inf
+            pred[c] = -9999
+    return dist, pred, b / inv
+
+
+@numba.njit(cache=True)
+def step_range(nbr: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+    """The cheapest and the dearest step of a neighbour table (``inf, 0`` when there is none)."""
+    w_min = np.inf
+    w_max = 0.0
+    for c in range(nbr.shape[0]):
+        for k in range(nbr.shape[1]):
+            if nbr[c, k] >= 0:
+                w_min = min(w_min, w[c, k])
+                w_max = max(w_max, w[c, k])
+    return w_min, w_max
+
+
+@numba.njit(cache=True)
+def flood_fill(nbr: np.ndarray, start: int) -> np.ndarray:
+    """Cells connected to ``start`` in the neighbour table (what a ground unit there can reach)."""
+    n_cells, k_max = nbr.shape
+    seen = np.zeros(n_cells, dtype=np.bool_)
+    stack = np.empty(n_cells, dtype=np.int32)
+    seen[start] = True
+    stack[0] = start
+    top = 1
+    while top > 0:
+        top -= 1
+        u = stack[top]
+        for k in range(k_max):
+            v = nbr[u, k]
+            if v >= 0 and not seen[v]:
+                seen[v] = True
+                stack[top] = v
+                top += 1
+    return seen
+
+
+@numba.njit(cache=True)
+def _sees(los_block: np.ndarray, elevation: np.ndarray, ax: int, ay: int, h0: float, bx: int, by: int) -> bool:
+    """One line from an eye at height ``h0`` over ``(ax, ay)`` to cell ``(bx, by)``, sampled once per cell crossed."""
+    n = los_block.shape[0]
+    length = max(abs(bx - ax), abs(by - ay))
+    if length <= 1:
+        return True
+    h1 = elevation[by, bx] + np.float32(0.02)
+    block = 0.0
+    for j in range(1, length):
+        f = j / length
+        px = min(max(int(np.rint(ax + (bx - ax) * f)), 0), n - 1)
+        py = min(max(int(np.rint(ay + (by - ay) * f)), 0), n - 1)
+        block += los_block[py, px]
+        if block >= 1.0 or elevation[py, px] > h0 + (h1 - h0) * f + 0.01:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def line_of_sight(los_block: np.ndarray, elevation: np.ndarray, ax: int, ay: int, bx: int, by: int) -> bool:
+    """Whether an observer at ``a`` sees cell ``b``: the obstruction summed along the line stays below 1 and no
+    cell on it rises above the straight line between both eyes (observers stand ``0.02`` above the ground)."""
+    return _sees(los_block, elevation, ax, ay, elevation[ay, ax] + np.float32(0.02), bx, by)
+
+
+@numba.njit(cache=True)
+def view_shed(los_block: np.ndarray, elevation: np.ndarray, x: int, y: int, radius: int) -> np.ndarray:
+    """Boolean raster of the cells within ``radius`` (Euclidean) that an observer at ``(x, y)`` sees."""
+    n = los_block.shape[0]
+    out = np.zeros((n, n), dtype=np.bool_)
+    h0 = elevation[y, x] + np.float32(0.02)
+    for cy in range(max(0, y - radius), min(n, y + radius + 1)):
+        for cx in range(max(0, x - radius), min(n, x + radius + 1)):
+            if (cx - x) ** 2 + (cy - y) ** 2 <= radius * radius:
+                out[cy, cx] = _sees(los_block, elevation, x, y, h0, cx, cy)
+    return out
