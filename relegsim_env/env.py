@@ -231,6 +231,10 @@ class ReLeGSimEnv(gym.Env):
         self.sim = Simulation(scenario, self.np_random)
         self._static = self._static_planes(scenario)
         self._potential = self._distance_potential()
+        self._strength_totals = (
+            sum(e.kind.strength for e in self.sim.enemies) or 1.0,
+            sum(u.kind.strength for u in self.sim.own),
+        )
         self._guide = self._guide_for(level)
         if self._guide is not None:
             self._guide.reset(self.sim)
@@ -253,8 +257,7 @@ class ReLeGSimEnv(gym.Env):
             potential = self._distance_potential()
             reward += 0.5 * (potential - self._potential)
             self._potential = potential
-            enemy_total = sum(e.kind.strength for e in sim.enemies) or 1.0
-            own_total = sum(u.kind.strength for u in sim.own)
+            enemy_total, own_total = self._strength_totals
             reward += 0.5 * ((sim.damage_dealt - dealt) / enemy_total - (sim.damage_taken - taken) / own_total)
             reward *= self.reward_shaping
         terminated = sim.outcome is not None
@@ -344,8 +347,8 @@ class ReLeGSimEnv(gym.Env):
             else:
                 vec += [0.0] * ENEMY_FEATURES
         vec += [0.0] * (ENEMY_FEATURES * (MAX_ENEMY_UNITS - len(sim.enemies)))
-        vec += [min(sim.support_uses.get(name, 0), 4) / 4.0 for name in SUPPORT_NAMES]
-        if sim.known_mines.any():
+        vec += [min(v, 4) / 4.0 for v in sim.support_uses.values()]  # in SUPPORT_NAMES order
+        if sim.has_mines and sim.known_mines.any():
             img[10] = sim.known_mines * np.uint8(255)
         self._token_mask = self.language.token_mask(sim)
         return {"image": img, "vector": np.array(vec, dtype=np.float32), "token_mask": self._token_mask.copy()}

@@ -183,7 +183,7 @@ class Language:
         self._transitions_list = self.grammar.transitions.tolist()
         self._allowed_list = self.grammar.allowed.tolist()
         self._rows_list = self.grammar.mask_rows.tolist()
-        self._mask_cache: dict[tuple[tuple[int, ...], tuple[int, ...], tuple[str, ...]], np.ndarray] = {}
+        self._mask_cache: dict[tuple[tuple[bool, ...], bytes, tuple[bool, ...]], np.ndarray] = {}
         self.action_space = TokenActionSpace(self.grammar, sentence_length)
         self.num_mask_rows = len(MASK_ROWS)
 
@@ -231,13 +231,17 @@ class Language:
     # ------------------------------------------------------------------ masks
     def token_mask(self, sim: Simulation) -> np.ndarray:
         """``(K, V)`` uint8: which tokens the current state allows in each kind of slot."""
-        alive = tuple(u.index for u in sim.own if u.alive)
-        detected = tuple(i for i, seen in enumerate(sim.detected[: len(sim.enemies)].tolist()) if seen)
-        supports = tuple(a for a in SUPPORT_NAMES if sim.support_uses.get(a, 0) > 0)
-        key = (alive, detected, supports)
+        key = (
+            tuple(u.alive for u in sim.own),
+            sim.detected[: len(sim.enemies)].tobytes(),
+            tuple(v > 0 for v in sim.support_uses.values()),
+        )
         mask = self._mask_cache.get(key)
         if mask is None:  # few distinct states per episode: cache them (read-only copies go out)
-            mask = self.mask_from(list(alive), list(detected), list(supports))
+            alive = [u.index for u in sim.own if u.alive]
+            detected = np.flatnonzero(sim.detected[: len(sim.enemies)]).tolist()
+            supports = [a for a in SUPPORT_NAMES if sim.support_uses.get(a, 0) > 0]
+            mask = self.mask_from(alive, detected, supports)
             mask.setflags(write=False)
             if len(self._mask_cache) > 4096:
                 self._mask_cache.clear()

@@ -122,3 +122,36 @@ def test_sight_is_blocked_by_forest_and_hills_and_the_view_matches_single_lines(
         for x in range(n):
             inside = (x - 10) ** 2 + (y - 10) ** 2 <= 81
             assert view[y, x] == (inside and kernels.line_of_sight(los_block, elevation, 10, 10, x, y))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_contacts_follow_the_detection_rule_in_both_directions(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = 32
+    los_block = rng.choice(np.array([0.0, 0.05, 0.34], dtype=np.float32), size=(n, n))
+    elevation = rng.uniform(0.1, 0.5, size=(n, n)).astype(np.float32)
+
+    def table(k: int) -> np.ndarray:
+        xy = rng.integers(0, n, size=(k, 2))
+        return np.column_stack(
+            [xy, rng.uniform(2, 12, k), rng.uniform(10, 20, k), rng.uniform(2, 6, k), rng.uniform(0.2, 1, k),
+             rng.integers(0, 2, k)]
+        ).astype(np.float64)  # fmt: skip
+
+    a, b = table(4), table(5)
+    dist, sees, a_finds, b_finds = kernels.contacts(a, b, los_block, elevation)
+    for i in range(4):
+        for j in range(5):
+            (ax, ay), (bx, by) = a[i, :2].astype(int), b[j, :2].astype(int)
+            d = math.hypot(ax - bx, ay - by)
+            assert dist[i, j] == pytest.approx(d)
+            ra = max(a[i, 2] * b[j, 5], a[i, 3] if b[j, 6] else 0.0, 1.5)
+            rb = max(b[j, 2] * a[i, 5], b[j, 3] if a[i, 6] else 0.0, 1.5)
+            if d <= max(ra, rb, a[i, 4], b[j, 4]):  # sight is traced where some range needs it
+                first = (ax, ay, bx, by) if ay * n + ax <= by * n + bx else (bx, by, ax, ay)
+                assert sees[i, j] == kernels.line_of_sight(los_block, elevation, *first)
+            else:
+                assert not sees[i, j]
+            assert a_finds[i, j] == (sees[i, j] and d <= ra)
+            assert b_finds[j, i] == (sees[i, j] and d <= rb)

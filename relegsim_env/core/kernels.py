@@ -202,3 +202,51 @@ def view_shed(los_block: np.ndarray, elevation: np.ndarray, x: int, y: int, radi
             if (cx - x) ** 2 + (cy - y) ** 2 <= radius * radius:
                 out[cy, cx] = _sees(los_block, elevation, x, y, h0, cx, cy)
     return out
+
+
+@numba.njit(cache=True)
+def contacts(
+    side_a: np.ndarray, side_b: np.ndarray, los_block: np.ndarray, elevation: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Distances, lines of sight and detections in both directions between the units of two sides.
+
+    Rows of ``side_a`` / ``side_b``: ``(x, y, reach, floor, needed, shrink, exposed)``. Unit ``i`` detects unit
+    ``j`` of the other side when it sees it and the distance is at most ``max(reach_i * shrink_j, floor_i if
+    exposed_j, 1.5)``: ``reach`` is the observer's sensor range, ``shrink`` what the target's cell and posture
+    take off it, ``floor`` the range at which an ``exposed`` target (one that just scanned) is seen regardless.
+    Sight is traced only where it matters, up to those ranges or ``needed`` (the weapon range), and reads
+    ``False`` beyond; it is traced from the lower flat cell of each pair, so it is symmetric and equals
+    :meth:`relegsim_env.core.terrain.Terrain.line_of_sight`.
+
+    :return: ``dist`` and ``sees`` ``(A, B)``, ``a_finds`` ``(A, B)`` and ``b_finds`` ``(B, A)``
+    """
+    n = los_block.shape[0]
+    na, nb = side_a.shape[0], side_b.shape[0]
+    dist = np.empty((na, nb))
+    sees = np.zeros((na, nb), dtype=np.bool_)
+    a_finds = np.zeros((na, nb), dtype=np.bool_)
+    b_finds = np.zeros((nb, na), dtype=np.bool_)
+    for i in range(na):
+        ax, ay = int(side_a[i, 0]), int(side_a[i, 1])
+        for j in range(nb):
+            bx, by = int(side_b[j, 0]), int(side_b[j, 1])
+            d = math.hypot(ax - bx, ay - by)
+            dist[i, j] = d
+            ra = side_a[i, 2] * side_b[j, 5]
+            if side_b[j, 6] > 0:
+                ra = max(ra, side_a[i, 3])
+            ra = max(ra, 1.5)
+            rb = side_b[j, 2] * side_a[i, 5]
+            if side_a[i, 6] > 0:
+                rb = max(rb, side_b[j, 3])
+            rb = max(rb, 1.5)
+            if d > ra and d > rb and d > side_a[i, 4] and d > side_b[j, 4]:
+                continue
+            if ay * n + ax <= by * n + bx:
+                s = _sees(los_block, elevation, ax, ay, elevation[ay, ax] + np.float32(0.02), bx, by)
+            else:
+                s = _sees(los_block, elevation, bx, by, elevation[by, bx] + np.float32(0.02), ax, ay)
+            sees[i, j] = s
+            a_finds[i, j] = s and d <= ra
+            b_finds[j, i] = s and d <= rb
+    return dist, sees, a_finds, b_finds

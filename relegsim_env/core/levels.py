@@ -124,6 +124,7 @@ class Level:
     tier: str = "training"
 
     def support_uses(self) -> dict[str, int]:
+        """Uses of every support asset, in :data:`SUPPORT_NAMES` order (0 for those the level lacks)."""
         uses = dict.fromkeys(SUPPORT_NAMES, 0)
         uses.update(dict(self.support))
         return uses

@@ -9,12 +9,11 @@ queries (paths, line of sight, view sheds) rather than per-step array rebuilding
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
-from functools import partial
 
 import numpy as np
 
+from relegsim_env.core import kernels
 from relegsim_env.core.levels import MAX_ENEMY_UNITS, SUPPORT_KINDS, UNIT_KINDS, UnitKind
 from relegsim_env.core.scenario import Scenario
 
@@ -69,6 +68,10 @@ class DropCommand:
 
 
 Command = UnitCommand | DropCommand
+
+
+Contacts = tuple[list[list[float]], list[list[bool]], list[list[bool]], list[list[bool]]]
+"""``(distance, sight, own unit i detects enemy j, enemy j detects own unit i)``: see ``Simulation._contacts``."""
 
 
 class Unit:
@@ -148,6 +151,7 @@ class Simulation:
         self.pending: list[tuple[int, str, int, int]] = []  # (effect step, asset, x, y)
         self.reveals: list[tuple[int, int, int, int]] = []  # (until step, x, y, radius)
         self.mines = np.zeros((n, n), dtype=np.int8)  # 0: none, 1: laid by own side, 2: by the defender
+        self.has_mines = False  # whether any mine was ever laid (skips the mine planes' work on most levels)
         for mx, my in scenario.minefields:
             self._lay_mines(mx, my, SUPPORT_KINDS["mines"].radius, ENEMY)
         self.known_mines = np.zeros((n, n), dtype=bool)
@@ -274,6 +278,7 @@ class Simulation:
         area = self.mines[y0:y1, x0:x1]
         passable = self.terrain.passable[y0:y1, x0:x1]
         area[passable] = 1 if side == OWN else 2
+        self.has_mines = True
 
     # ------------------------------------------------------------------ the step
     def step(self) -> None:
@@ -291,8 +296,9 @@ class Simulation:
                 self._advance(e, occupied)
         self._support()
         self._mines()
-        self._sense()
-        self._fire()
+        contacts = self._contacts()  # after movement, support and mines: who sees and detects whom now
+        self._sense(contacts)
+        self._fire(contacts)
         self._recharge()
         self.t += 1
         self._judge()
@@ -390,15 +396,44 @@ class Simulation:
 
     # ------------------------------------------------------------------ sensing
     def _detects(self, observer: Unit, target: Unit) -> bool:
-        rng_ = observer.kind.sensor_range * (OBSERVE_SENSOR if observer.posture == OBSERVING else 1.0)
-        rng_ *= 1.0 - self.terrain.concealment[target.y, target.x]
-        if target.posture == HIDDEN:
-            rng_ *= HIDE_DETECTION
-        if target.side == OWN and self.t <= target.exposed_until:
-            rng_ = max(rng_, observer.kind.sensor_range * SCAN_RANGE)
-        return observer.distance(target) <= max(rng_, 1.5) and self._can_see(observer, target)
+        """Whether ``observer`` detects ``target`` now (the rule is in :meth:`_contacts`)."""
+        return bool(self._contacts([observer], [target])[2][0][0])
 
-    def _sense(self) -> None:
+    def _contacts(self, side_a: list[Unit] | None = None, side_b: list[Unit] | None = None) -> Contacts:
+        """Distances, lines of sight and detections between all own units and all enemies (or two given lists).
+
+        Detection: the target is in sight and within the observer's sensor range (x1.5 while observing),
+        shortened by the concealment of the target's cell and to ``HIDE_DETECTION`` of it while the target hides;
+        an own unit that scanned in the last ``EXPOSED_STEPS`` steps is detected within twice the sensor range
+        anyway; within 1.5 cells always. The pairwise loops run in :func:`kernels.contacts`.
+        """
+        a = self.own if side_a is None else side_a
+        b = self.enemies if side_b is None else side_b
+        if not a or not b:
+            return [[] for _ in a], [[] for _ in a], [[] for _ in a], [[] for _ in b]
+        dist, sees, a_finds, b_finds = kernels.contacts(
+            self._unit_table(a), self._unit_table(b), self.terrain.los_block, self.terrain.elevation
+        )
+        return dist.tolist(), sees.tolist(), a_finds.tolist(), b_finds.tolist()
+
+    def _unit_table(self, units: list[Unit]) -> np.ndarray:
+        """Rows ``(x, y, reach, floor, weapon range, shrink, exposed)`` for :func:`kernels.contacts`."""
+        conceal = self.terrain.concealment
+        rows = [
+            (
+                u.x,
+                u.y,
+                u.kind.sensor_range * (OBSERVE_SENSOR if u.posture == OBSERVING else 1.0),
+                u.kind.sensor_range * SCAN_RANGE,
+                u.kind.weapon_range,
+                (1.0 - float(conceal[u.y, u.x])) * (HIDE_DETECTION if u.posture == HIDDEN else 1.0),
+                float(u.side == OWN and self.t <= u.exposed_until),
+            )
+            for u in units
+        ]
+        return np.array(rows, dtype=np.float64).reshape(-1, 7)
+
+    def _sense(self, contacts: Contacts | None = None) -> None:
         """Update the attacker's picture: detections, last-known positions, visible cells, known mines."""
         self.reveals = [r for r in self.reveals if r[0] >= self.t]
         if not self.level.fog:
@@ -407,15 +442,16 @@ class Simulation:
                 if e.alive:
                     self.last_known[e.index] = e.cell
                     self.last_seen[e.index] = self.t
-            self.known_mines = self.mines > 0
+            if self.has_mines:
+                self.known_mines = self.mines > 0
             return
         own = [u for u in self.own if u.alive]
+        finds = (contacts or self._contacts())[2]
+        found = [any(finds[u.index][e.index] for u in own) for e in self.enemies]
         for e in self.enemies:
             seen = False
             if e.alive:
-                seen = any(self._detects(u, e) for u in own) or any(
-                    math.hypot(e.x - rx, e.y - ry) <= rr for _, rx, ry, rr in self.reveals
-                )
+                seen = found[e.index] or any(math.hypot(e.x - rx, e.y - ry) <= rr for _, rx, ry, rr in self.reveals)
             self.detected[e.index] = seen
             if seen:
                 self.last_known[e.index] = e.cell
@@ -425,35 +461,38 @@ class Simulation:
             for u in own
         ]
         self.visible = np.logical_or.reduce(views) if views else np.zeros_like(self.visible)
-        self.known_mines |= (self.mines > 0) & self.visible
+        if self.has_mines:
+            self.known_mines |= (self.mines > 0) & self.visible
 
     # ------------------------------------------------------------------ combat
-    def _shots(self) -> list[tuple[Unit, Unit, float]]:
+    def _shots(self, contacts: Contacts) -> list[tuple[Unit, Unit, float]]:
         """Who fires at whom this step, and at what rate."""
         shots: list[tuple[Unit, Unit, float]] = []
+        dist, sees, _, found = contacts
+        detected = self.detected[: len(self.enemies)].tolist()
         for u in self.own:
             if not u.alive or u.posture == HIDDEN:
                 continue
             target, rate = None, RETURN_FIRE_RATE
+            d, s = dist[u.index], sees[u.index]
             if u.order == ATTACK:
-                cand = self.enemies[u.order_args[0]]
-                in_range = cand.alive and u.distance(cand) <= u.kind.weapon_range
-                if in_range and self.detected[cand.index] and self._can_see(u, cand):
-                    target, rate = cand, 1.0
-            if target is None:
-                target = self._nearest_target(u, self.enemies, lambda e: bool(self.detected[e.index]))
+                j = u.order_args[0]
+                if self.enemies[j].alive and d[j] <= u.kind.weapon_range and detected[j] and s[j]:
+                    target, rate = self.enemies[j], 1.0
+            if target is None:  # return fire at the nearest detected enemy in sight
+                target = _nearest(u, self.enemies, d, [k and v for k, v in zip(detected, s, strict=True)])
             if target is not None:
                 shots.append((u, target, rate))
         for e in self.enemies:
             if e.alive:
-                target = self._nearest_target(e, self.own, partial(self._detects, e))
+                target = _nearest(e, self.own, [row[e.index] for row in dist], found[e.index])
                 if target is not None:
                     shots.append((e, target, 1.0))
         return shots
 
-    def _fire(self) -> None:
+    def _fire(self, contacts: Contacts) -> None:
         """Everyone who has a target in range and sight fires; damage is applied simultaneously."""
-        shots = self._shots()
+        shots = self._shots(contacts)
         # Crossfire: a defender engaged from two well-separated bearings loses its entrenchment.
         bearings: dict[int, list[float]] = {}
         for s, t, _ in shots:
@@ -485,15 +524,6 @@ class Simulation:
                 self.detected[s.index] = True
                 self.last_known[s.index] = s.cell
                 self.last_seen[s.index] = self.t
-
-    def _nearest_target(self, s: Unit, others: list[Unit], known: Callable[[Unit], bool]) -> Unit | None:
-        best, best_d = None, math.inf
-        for o in others:
-            if o.alive:
-                d = s.distance(o)
-                if d <= s.kind.weapon_range and d < best_d and known(o) and self._can_see(s, o):
-                    best, best_d = o, d
-        return best
 
     def _hit(self, t: Unit, dmg: float, source: Unit | None) -> None:
         if not t.alive or dmg <= 0:
@@ -547,12 +577,16 @@ class Simulation:
         """Scripted defence: hold the area and engage; on higher levels reposition or counter-attack."""
         style = self.level.defender
         own = [u for u in self.own if u.alive]
+        found: list[list[bool]] | None = None  # who detects whom before movement; only asked for when it matters
         for e in self.enemies:
             if not e.alive:
                 continue
             if e.order == MOVE and e.cell != e.order_args:
                 continue  # finish the current move (reinforcements, repositioning)
-            seen = [u for u in own if self._detects(e, u)]
+            seen: list[Unit] = []
+            if style != "hold" or e.order == ATTACK:
+                found = self._contacts()[3] if found is None else found
+                seen = [u for u in own if found[e.index][u.index]]
             if style == "counterattack" and seen:
                 weak = min(seen, key=lambda u: u.strength)
                 if weak.strength < 0.7 * e.strength and e.distance(weak) <= 12:
@@ -609,4 +643,13 @@ def _max_separation(angles: list[float]) -> float:
         for b in angles[i + 1 :]:
             d = abs(a - b) % (2 * math.pi)
             best = max(best, min(d, 2 * math.pi - d))
+    return best
+
+
+def _nearest(shooter: Unit, others: list[Unit], dist: list[float], allowed: list[bool]) -> Unit | None:
+    """The nearest living unit of ``others`` within the shooter's weapon range among those ``allowed`` (first on ties)."""
+    best, best_d = None, math.inf
+    for o, d, ok in zip(others, dist, allowed, strict=True):
+        if ok and o.alive and d <= shooter.kind.weapon_range and d < best_d:
+            best, best_d = o, d
     return best

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -88,13 +89,8 @@ def value_noise(rng: np.random.Generator, n: int, octaves: tuple[int, ...] = (4,
     total = 0.0
     for i, cells in enumerate(octaves):
         grid = rng.random((cells + 1, cells + 1))
-        coords = np.linspace(0, cells, n, endpoint=False)
-        i0 = coords.astype(int)
-        f = coords - i0
-        f = f * f * (3 - 2 * f)  # smoothstep avoids visible grid lines
-        a = grid[i0][:, i0] * (1 - f)[None, :] + grid[i0][:, i0 + 1] * f[None, :]
-        b = grid[i0 + 1][:, i0] * (1 - f)[None, :] + grid[i0 + 1][:, i0 + 1] * f[None, :]
-        layer = a * (1 - f)[:, None] + b * f[:, None]
+        weights = _interpolation(n, cells)
+        layer = weights @ grid @ weights.T  # bilinear interpolation is separable: rows, then columns
         weight = 0.5**i
         out += weight * layer
         total += weight
@@ -103,11 +99,30 @@ def value_noise(rng: np.random.Generator, n: int, octaves: tuple[int, ...] = (4,
     return (out - lo) / max(hi - lo, 1e-9)
 
 
+@lru_cache(maxsize=32)
+def _interpolation(n: int, cells: int) -> np.ndarray:
+    """``(n, cells + 1)`` weights that sample a lattice of ``cells`` intervals at ``n`` points, smoothstep-eased."""
+    coords = np.linspace(0, cells, n, endpoint=False)
+    i0 = coords.astype(int)
+    f = coords - i0
+    f = f * f * (3 - 2 * f)  # smoothstep avoids visible grid lines
+    weights = np.zeros((n, cells + 1))
+    weights[np.arange(n), i0] = 1 - f
+    weights[np.arange(n), i0 + 1] = f
+    weights.setflags(write=False)
+    return weights
+
+
 def _quantile_mask(values: np.ndarray, share: float, allowed: np.ndarray) -> np.ndarray:
     """The ``share`` of allowed cells with the highest values."""
     if share <= 0 or not allowed.any():
         return np.zeros_like(allowed)
-    threshold = np.quantile(values[allowed], 1.0 - min(share, 1.0))
+    candidates = values[allowed]
+    # The cells at or above the (1 - share) quantile: with linear interpolation that threshold lies between two
+    # neighbouring order statistics, so the cells at or above it are those at or above the upper one.
+    q = (1.0 - min(share, 1.0)) * (candidates.size - 1)
+    k = min(math.ceil(q), candidates.size - 1)
+    threshold = np.partition(candidates, k)[k]
     return allowed & (values >= threshold)
 
 
