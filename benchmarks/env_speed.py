@@ -3,6 +3,7 @@
     python -m benchmarks.env_speed [--steps 20000]
 
 Only ``env.step`` (and resets) are timed; choosing the action is the agent's cost and is excluded for every env.
+Every env is built with ``gym.make`` (64x64 maps for ReLeGSim), so both sides carry the same wrappers.
 ReLeGSim runs in two modes: driven by random valid sentences (every step issues new orders, the worst case for
 path finding) and driven by its own guide (``info["guide_action"]``, computed inside ``step``).
 """
@@ -34,19 +35,21 @@ def minigrid_rate(steps: int) -> float:
     return steps / elapsed
 
 
-def relegsim_rate(level: int, steps: int, mode: str, map_size: int = 64) -> float:
-    from relegsim_env.env import ReLeGSimEnv
+def relegsim_rate(level: int, steps: int, mode: str) -> float:
+    import relegsim_env  # noqa: F401  (registers ReLeGSim)
 
     guided = (level,) if mode == "guide" else ()
-    env = ReLeGSimEnv(level=level, map_size=map_size, guided_levels=guided,
-                      guides={level: "rule_agents:FlankingAttackAgent"} if mode == "guide" else None)  # fmt: skip
+    guides = {level: "rule_agents:FlankingAttackAgent"} if mode == "guide" else None
+    # Through gym.make, as MiniGrid: the same wrappers (TimeLimit, OrderEnforcing, PassiveEnvChecker) on both sides.
+    env = gym.make(f"ReLeGSim-Level{level}-v0", guided_levels=guided, guides=guides)
+    language = env.unwrapped.language  # type: ignore[attr-defined]
     rng = np.random.default_rng(0)
     obs, info = env.reset(seed=0)
     elapsed = 0.0
     for _ in range(steps):
-        action: Any = info.get("guide_action") if mode == "guide" else env.language.sample(rng, obs["token_mask"])
+        action: Any = info.get("guide_action") if mode == "guide" else language.sample(rng, obs["token_mask"])
         if action is None:
-            action = np.full(env.language.length, env.language.vocab.colon)
+            action = np.full(language.length, language.vocab.colon)
         t = time.perf_counter()
         obs, _, term, trunc, info = env.step(action)
         if term or trunc:
