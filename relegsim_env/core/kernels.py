@@ -18,6 +18,7 @@ import numba
 import numpy as np
 
 SQRT2 = math.sqrt(2.0)
+EYE_HEIGHT = np.float32(0.02)  # observers and targets stand a little above the ground (elevation is in [0, 1])
 # Neighbour order: the four straight steps, then the four diagonals.
 _DX = np.array([1, 0, -1, 0, 1, -1, -1, 1], dtype=np.int64)
 _DY = np.array([0, 1, 0, -1, 1, 1, -1, -1], dtype=np.int64)
@@ -172,7 +173,7 @@ def _sees(los_block: np.ndarray, elevation: np.ndarray, ax: int, ay: int, h0: fl
     length = max(abs(bx - ax), abs(by - ay))
     if length <= 1:
         return True
-    h1 = elevation[by, bx] + np.float32(0.02)
+    h1 = elevation[by, bx] + EYE_HEIGHT
     block = 0.0
     for j in range(1, length):
         f = j / length
@@ -187,8 +188,8 @@ def _sees(los_block: np.ndarray, elevation: np.ndarray, ax: int, ay: int, h0: fl
 @numba.njit(cache=True)
 def line_of_sight(los_block: np.ndarray, elevation: np.ndarray, ax: int, ay: int, bx: int, by: int) -> bool:
     """Whether an observer at ``a`` sees cell ``b``: the obstruction summed along the line stays below 1 and no
-    cell on it rises above the straight line between both eyes (observers stand ``0.02`` above the ground)."""
-    return _sees(los_block, elevation, ax, ay, elevation[ay, ax] + np.float32(0.02), bx, by)
+    cell on it rises above the straight line between both eyes (``EYE_HEIGHT`` above the ground)."""
+    return _sees(los_block, elevation, ax, ay, elevation[ay, ax] + EYE_HEIGHT, bx, by)
 
 
 @numba.njit(cache=True)
@@ -196,7 +197,7 @@ def view_shed(los_block: np.ndarray, elevation: np.ndarray, x: int, y: int, radi
     """Boolean raster of the cells within ``radius`` (Euclidean) that an observer at ``(x, y)`` sees."""
     n = los_block.shape[0]
     out = np.zeros((n, n), dtype=np.bool_)
-    h0 = elevation[y, x] + np.float32(0.02)
+    h0 = elevation[y, x] + EYE_HEIGHT
     for cy in range(max(0, y - radius), min(n, y + radius + 1)):
         for cx in range(max(0, x - radius), min(n, x + radius + 1)):
             if (cx - x) ** 2 + (cy - y) ** 2 <= radius * radius:
@@ -243,9 +244,9 @@ def contacts(
             if d > ra and d > rb and d > side_a[i, 4] and d > side_b[j, 4]:
                 continue
             if ay * n + ax <= by * n + bx:
-                s = _sees(los_block, elevation, ax, ay, elevation[ay, ax] + np.float32(0.02), bx, by)
+                s = _sees(los_block, elevation, ax, ay, elevation[ay, ax] + EYE_HEIGHT, bx, by)
             else:
-                s = _sees(los_block, elevation, bx, by, elevation[by, bx] + np.float32(0.02), ax, ay)
+                s = _sees(los_block, elevation, bx, by, elevation[by, bx] + EYE_HEIGHT, ax, ay)
             sees[i, j] = s
             a_finds[i, j] = s and d <= ra
             b_finds[j, i] = s and d <= rb

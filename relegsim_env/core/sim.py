@@ -2,8 +2,9 @@
 
 One :class:`Simulation` is one episode. Commands come in as :class:`UnitCommand` / :class:`DropCommand`
 (the language module parses token sentences into them); :meth:`Simulation.step` advances one decision step.
-Unit counts are small (at most a few dozen pairs), so per-unit logic is plain Python over cached terrain
-queries (paths, line of sight, view sheds) rather than per-step array rebuilding.
+Unit counts are small (at most a few dozen pairs), so per-unit logic is plain Python; what grows with the map
+or with the pairs (path fields, view sheds, sight and detection between the sides) runs in the compiled loops of
+:mod:`relegsim_env.core.kernels`, through cached terrain queries and one :meth:`Simulation._contacts` per phase.
 """
 
 from __future__ import annotations

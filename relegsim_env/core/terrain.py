@@ -60,8 +60,6 @@ CONCEALMENT = np.array([f.concealment for f in FIELD_TYPES], dtype=np.float32)
 LOS_BLOCK = np.array([f.los_block for f in FIELD_TYPES], dtype=np.float32)
 COLORS = np.array([f.color for f in FIELD_TYPES], dtype=np.uint8)
 
-EYE_HEIGHT = 0.02  # observers stand a little above the ground (elevation is in [0, 1])
-
 
 @dataclass(frozen=True)
 class TerrainParams:
