@@ -1,9 +1,10 @@
-"""The compiled inner loops of the simulation: shortest paths, reachability and line of sight on the grid.
+"""The compiled inner loops of the simulation: shortest paths, reachability, line of sight and detections.
 
-These are the only parts whose cost grows with the map (every new move goal needs a distance field over up to
-4096 cells, every sensor a view shed), so they are compiled with numba; everything else stays plain Python over
-a few dozen units. Each function is a plain array-in, array-out routine so it can be read and tested on its own.
-The results do not depend on what was computed before (no hidden state), which keeps episodes deterministic.
+These are the parts whose cost grows with the map (every new move goal needs a distance field over up to 4096
+cells, every sensor a view shed) or with the pairs of units (sight and detection between the sides), so they are
+compiled with numba; everything else stays plain Python over a few dozen units. Each function is a plain
+array-in, array-out routine so it can be read and tested on its own. The results do not depend on what was
+computed before (no hidden state), which keeps episodes deterministic.
 
 The movement graph is a fixed-degree neighbour table: ``nbr[c, k]`` is the k-th neighbour of flat cell
 ``c = y * n + x`` (``-1``: off the map or impassable) and ``w[c, k]`` the cost of that step, the mean of both
