@@ -194,6 +194,15 @@ def line_of_sight(los_block: np.ndarray, elevation: np.ndarray, ax: int, ay: int
 
 
 @numba.njit(cache=True)
+def mutual_sight(los_block: np.ndarray, elevation: np.ndarray, ax: int, ay: int, bx: int, by: int) -> bool:
+    """:func:`line_of_sight` traced from the lower flat cell of the pair, so it is the same from either end."""
+    n = los_block.shape[0]
+    if ay * n + ax <= by * n + bx:
+        return line_of_sight(los_block, elevation, ax, ay, bx, by)
+    return line_of_sight(los_block, elevation, bx, by, ax, ay)
+
+
+@numba.njit(cache=True)
 def view_shed(los_block: np.ndarray, elevation: np.ndarray, x: int, y: int, radius: int) -> np.ndarray:
     """Boolean raster of the cells within ``radius`` (Euclidean) that an observer at ``(x, y)`` sees."""
     n = los_block.shape[0]
@@ -217,12 +226,10 @@ def contacts(
     exposed_j, 1.5)``: ``reach`` is the observer's sensor range, ``shrink`` what the target's cell and posture
     take off it, ``floor`` the range at which an ``exposed`` target (one that just scanned) is seen regardless.
     Sight is traced only where it matters, up to those ranges or ``needed`` (the weapon range), and reads
-    ``False`` beyond; it is traced from the lower flat cell of each pair, so it is symmetric and equals
-    :meth:`relegsim_env.core.terrain.Terrain.line_of_sight`.
+    ``False`` beyond; it is :func:`mutual_sight`, as :meth:`relegsim_env.core.terrain.Terrain.line_of_sight` is.
 
     :return: ``dist`` and ``sees`` ``(A, B)``, ``a_finds`` ``(A, B)`` and ``b_finds`` ``(B, A)``
     """
-    n = los_block.shape[0]
     na, nb = side_a.shape[0], side_b.shape[0]
     dist = np.empty((na, nb))
     sees = np.zeros((na, nb), dtype=np.bool_)
@@ -244,10 +251,7 @@ def contacts(
             rb = max(rb, 1.5)
             if d > ra and d > rb and d > side_a[i, 4] and d > side_b[j, 4]:
                 continue
-            if ay * n + ax <= by * n + bx:
-                s = _sees(los_block, elevation, ax, ay, elevation[ay, ax] + EYE_HEIGHT, bx, by)
-            else:
-                s = _sees(los_block, elevation, bx, by, elevation[by, bx] + EYE_HEIGHT, ax, ay)
+            s = mutual_sight(los_block, elevation, ax, ay, bx, by)
             sees[i, j] = s
             a_finds[i, j] = s and d <= ra
             b_finds[j, i] = s and d <= rb

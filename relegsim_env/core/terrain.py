@@ -197,17 +197,15 @@ class Terrain:
     def line_of_sight(self, ax: int, ay: int, bx: int, by: int) -> bool:
         """Whether an observer at ``a`` sees cell ``b`` (forest/urban in between and higher ground block). Cached.
 
-        The rule is :func:`relegsim_env.core.kernels.line_of_sight`; sight is symmetric, so one entry serves both
+        The rule is :func:`relegsim_env.core.kernels.mutual_sight`; sight is symmetric, so one entry serves both
         directions.
         """
         n2 = self.size * self.size
         a, b = ay * self.size + ax, by * self.size + bx
         key = a * n2 + b if a <= b else b * n2 + a
         hit = self._los_cache.get(key)
-        if hit is None:
-            if a > b:  # always trace from the lower cell, so the cached answer does not depend on who asked first
-                ax, ay, bx, by = bx, by, ax, ay
-            hit = bool(kernels.line_of_sight(self.los_block, self.elevation, ax, ay, bx, by))
+        if hit is None:  # traced from the lower cell, so the cached answer does not depend on who asked first
+            hit = bool(kernels.mutual_sight(self.los_block, self.elevation, ax, ay, bx, by))
             if len(self._los_cache) > 200_000:
                 self._los_cache.clear()
             self._los_cache[key] = hit
