@@ -3,8 +3,9 @@
     python -m benchmarks.env_breakdown [--level 3] [--mode random|guide] [--steps 3000]
 
 Each part is timed by wrapping it on this one env (the timers add a little to every part). Parts: the whole
-``step``, the resets, and inside them the simulation's ``step``, the observation, the parser, the guide's sentence
-and the path fields (``kernels.shortest_paths``, in steps and in resets).
+``step``, the resets, and inside a step: the simulation's ``step`` and, within it, its phases (the defender's
+decisions, goals and movement with their path fields, who sees whom, the attacker's picture, fire); the
+observation, the parser and the guide's sentence.
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from relegsim_env.core import kernels
-from relegsim_env.core import sim as sim_module
+from relegsim_env.core import rules
+from relegsim_env.core.sim import Simulation
 from relegsim_env.env import ReLeGSimEnv
 
 
@@ -31,7 +32,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     args = parser.parse_args(argv)
     guided = (args.level,) if args.mode == "guide" else ()
     env = ReLeGSimEnv(level=args.level, guided_levels=guided, guides={args.level: "rule_agents:FlankingAttackAgent"})
-    spent: dict[str, float] = dict.fromkeys(("step", "reset", "sim_step", "observation", "parse", "guide", "paths"), 0.0)
+    parts = ("step", "reset", "sim_step", "defender", "movement", "contacts", "sensing", "fire", "observation", "parse",
+             "guide")  # fmt: skip
+    spent: dict[str, float] = dict.fromkeys(parts, 0.0)
 
     def timed(key: str, fn: Callable[..., Any]) -> Callable[..., Any]:
         @functools.wraps(fn)
@@ -44,11 +47,13 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
         return wrapper
 
-    paths = timed("paths", kernels.shortest_paths)
-    originals = (kernels.shortest_paths, sim_module.Simulation.step)
-    # terrain.py calls it through the module, so patching the module's attribute times every path field.
-    kernels.shortest_paths = paths  # type: ignore[assignment]
-    sim_module.Simulation.step = timed("sim_step", sim_module.Simulation.step)  # type: ignore[method-assign]
+    # The simulation calls its phases through the module and the class, so patching those times every call.
+    patches = [(rules, "move", "movement"), (rules, "fire", "fire"), (Simulation, "step", "sim_step"),
+               (Simulation, "_defender_orders", "defender"), (Simulation, "_contacts", "contacts"),
+               (Simulation, "_sense", "sensing")]  # fmt: skip
+    originals = [(owner, name, getattr(owner, name)) for owner, name, _ in patches]
+    for owner, name, key in patches:
+        setattr(owner, name, timed(key, getattr(owner, name)))
     try:
         env._observation = timed("observation", env._observation)  # type: ignore[method-assign]
         env._add_guide = timed("guide", env._add_guide)  # type: ignore[method-assign]
@@ -71,7 +76,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                 spent["reset"] += time.perf_counter() - t
                 episodes += 1
     finally:
-        kernels.shortest_paths, sim_module.Simulation.step = originals  # type: ignore[method-assign]
+        for owner, name, fn in originals:
+            setattr(owner, name, fn)
     out = {f"{k}_us_per_step": round(v / args.steps * 1e6, 1) for k, v in spent.items()}
     out["episodes"] = episodes
     print(json.dumps(out, indent=1))

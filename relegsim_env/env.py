@@ -8,9 +8,11 @@ from functools import lru_cache
 from typing import Any
 
 import gymnasium as gym
+import numba
 import numpy as np
 from gymnasium import spaces
 
+from relegsim_env.core import rules
 from relegsim_env.core.levels import (
     DEFAULT_GUIDED_LEVELS,
     LEVELS,
@@ -20,6 +22,7 @@ from relegsim_env.core.levels import (
     SUPPORT_NAMES,
     get_level,
 )
+from relegsim_env.core.rules import LAST_KNOWN_DECAY, ORDER_KINDS
 from relegsim_env.core.scenario import (
     SCENARIO_SETS,
     VALIDATION_SCENARIOS_PER_LEVEL,
@@ -28,7 +31,7 @@ from relegsim_env.core.scenario import (
     operations_levels,
     scenario_rng,
 )
-from relegsim_env.core.sim import HIDDEN, LAST_KNOWN_DECAY, OBSERVING, ORDER_KINDS, Simulation
+from relegsim_env.core.sim import Simulation
 from relegsim_env.core.terrain import FOREST, HILL, ROAD, URBAN, WATER, Terrain
 from relegsim_env.language import Language
 from relegsim_env.render import render_frame
@@ -48,7 +51,86 @@ IMAGE_CHANNELS: tuple[str, ...] = (
 )
 OWN_FEATURES = 2 + 1 + 2 + 3 + len(ORDER_KINDS) + 2  # alive, x, y, strength, ammo, posture(3), order(6), order x, y
 ENEMY_FEATURES = 5  # detected, known x, y, strength, age of the information
+N_ORDERS = len(ORDER_KINDS)
 VECTOR_SIZE = 4 + MAX_OWN_UNITS * OWN_FEATURES + MAX_ENEMY_UNITS * ENEMY_FEATURES + len(SUPPORT_NAMES)
+
+
+@numba.njit(cache=True)
+def _picture(
+    img: np.ndarray,
+    vec: np.ndarray,
+    sim_tables: tuple[np.ndarray, np.ndarray, np.ndarray],
+    n_own: int,
+    picture: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    fog: bool,
+    has_mines: bool,
+    t: int,
+) -> None:
+    """Write the per-step image planes and the unit features of the vector (the rest of ``img`` / ``vec`` is set).
+
+    Planes: ``visible`` (255 without fog), own units and detected enemies as 64 + 191 x strength share at their
+    cells, last-known enemies fading over ``LAST_KNOWN_DECAY`` steps, known mines. Vector from offset 4, per own
+    unit slot (:data:`OWN_FEATURES`): alive, x / n, y / n, strength and ammunition shares, posture one-hot (normal,
+    hidden, observing), order one-hot (:data:`ORDER_KINDS`), the move's or attack's target cell / n; then per enemy
+    slot (:data:`ENEMY_FEATURES`): detected, the cell it is known at / n, strength share while detected, the age of a
+    last-known cell / ``LAST_KNOWN_DECAY``. Empty slots stay 0. ``sim_tables = (ints, floats, kinds)``,
+    ``picture = (visible, known_mines, detected, last_known, last_seen)``.
+    """
+    ints, floats, kinds = sim_tables
+    visible, known_mines, detected, last_known, last_seen = picture
+    n = img.shape[1]
+    for y in range(n):
+        for x in range(n):
+            img[6, y, x] = 255 if (not fog or visible[y, x]) else 0
+            if has_mines and known_mines[y, x]:
+                img[10, y, x] = 255
+    for i in range(n_own):
+        if ints[i, rules.ALIVE] == 0:
+            continue
+        o = 4 + i * OWN_FEATURES
+        x, y = ints[i, rules.X], ints[i, rules.Y]
+        share = floats[i, rules.STRENGTH] / kinds[i, rules.FULL_STRENGTH]
+        vec[o], vec[o + 1], vec[o + 2], vec[o + 3] = 1.0, x / n, y / n, share
+        vec[o + 4] = floats[i, rules.AMMO] / kinds[i, rules.FULL_AMMO]
+        vec[o + 5 + (1 if ints[i, rules.POSTURE] == rules.HIDDEN else 2 if ints[i, rules.POSTURE] == rules.OBSERVING
+                     else 0)] = 1.0  # fmt: skip
+        order = ints[i, rules.ORDER]
+        vec[o + 8 + order] = 1.0
+        if order == rules.MOVE or order == rules.ATTACK:
+            if order == rules.MOVE:
+                gx, gy = ints[i, rules.ARG0], ints[i, rules.ARG1]
+            else:
+                gx, gy = rules.known_cell(ints, n_own, ints[i, rules.ARG0], detected, last_known)
+            vec[o + 8 + N_ORDERS], vec[o + 9 + N_ORDERS] = gx / n, gy / n
+        img[7, y, x] = 64 + int(191 * floats[i, rules.STRENGTH] / kinds[i, rules.FULL_STRENGTH])
+    base = 4 + MAX_OWN_UNITS * OWN_FEATURES
+    for j in range(ints.shape[0] - n_own):
+        g = n_own + j
+        o = base + j * ENEMY_FEATURES
+        age = t - last_seen[j]
+        if ints[g, rules.ALIVE] == 0:
+            continue
+        if detected[j]:
+            x, y = ints[g, rules.X], ints[g, rules.Y]
+            img[8, y, x] = 64 + int(191 * floats[g, rules.STRENGTH] / kinds[g, rules.FULL_STRENGTH])
+            vec[o], vec[o + 1], vec[o + 2] = 1.0, x / n, y / n
+            vec[o + 3] = floats[g, rules.STRENGTH] / kinds[g, rules.FULL_STRENGTH]
+        elif age < LAST_KNOWN_DECAY:
+            lx, ly = last_known[j, 0], last_known[j, 1]
+            img[9, ly, lx] = max(img[9, ly, lx], int(255 * (1 - age / LAST_KNOWN_DECAY)))
+            vec[o + 1], vec[o + 2], vec[o + 4] = lx / n, ly / n, age / LAST_KNOWN_DECAY
+
+
+@numba.njit(cache=True)
+def _distance_potential(ints: np.ndarray, n_own: int, box: np.ndarray) -> float:
+    """Minus the mean distance of the living own units to the target area ``box`` (0 when none is left)."""
+    d, alive = 0.0, 0
+    for i in range(n_own):
+        if ints[i, rules.ALIVE] != 0:
+            x, y = ints[i, rules.X], ints[i, rules.Y]
+            d += math.hypot(max(box[0] - x, 0, x - box[2]), max(box[1] - y, 0, y - box[3]))
+            alive += 1
+    return -d / alive if alive else 0.0
 
 
 def load_guide(entry_point: str, language: Language) -> Any:
@@ -315,57 +397,21 @@ class ReLeGSimEnv(gym.Env):
         assert sim is not None
         n = self.map_size
         img = self._static.copy()
-        img[6] = sim.visible * np.uint8(255) if sim.level.fog else 255
+        vec = np.zeros(VECTOR_SIZE, dtype=np.float32)
         cx, cy = sim.scenario.target_center
-        # The vector is built as a Python list: a few hundred scalar numpy writes would cost more than the step.
-        vec = [1.0 - sim.t / sim.level.max_steps, sim.level.index / NUM_LEVELS, cx / n, cy / n]
-        blank_own = [0.0] * OWN_FEATURES
-        for u in sim.own:
-            if not u.alive:
-                vec += blank_own
-                continue
-            row = [1.0, u.x / n, u.y / n, u.strength / u.kind.strength, u.ammo / u.kind.ammunition, 0.0, 0.0, 0.0]
-            row[5 + (1 if u.posture == HIDDEN else 2 if u.posture == OBSERVING else 0)] = 1.0
-            order = [0.0] * len(ORDER_KINDS)
-            order[u.order] = 1.0
-            tx = ty = 0.0
-            if u.order in (1, 2):  # move / attack: where to
-                gx, gy = u.order_args if u.order == 1 else sim.known_enemy_cell(u.order_args[0])
-                tx, ty = gx / n, gy / n
-            vec += row + order + [tx, ty]
-            img[7, u.y, u.x] = 64 + int(191 * u.strength / u.kind.strength)
-        vec += blank_own * (MAX_OWN_UNITS - len(sim.own))
-        for e in sim.enemies:
-            age = sim.t - int(sim.last_seen[e.index])
-            if sim.detected[e.index] and e.alive:
-                img[8, e.y, e.x] = 64 + int(191 * e.strength / e.kind.strength)
-                vec += [1.0, e.x / n, e.y / n, e.strength / e.kind.strength, 0.0]
-            elif e.alive and age < LAST_KNOWN_DECAY:
-                lx, ly = int(sim.last_known[e.index, 0]), int(sim.last_known[e.index, 1])
-                img[9, ly, lx] = max(img[9, ly, lx], int(255 * (1 - age / LAST_KNOWN_DECAY)))
-                vec += [0.0, lx / n, ly / n, 0.0, age / LAST_KNOWN_DECAY]
-            else:
-                vec += [0.0] * ENEMY_FEATURES
-        vec += [0.0] * (ENEMY_FEATURES * (MAX_ENEMY_UNITS - len(sim.enemies)))
-        vec += [min(v, 4) / 4.0 for v in sim.support_uses.values()]  # in SUPPORT_NAMES order
-        if sim.has_mines and sim.known_mines.any():
-            img[10] = sim.known_mines * np.uint8(255)
+        vec[:4] = (1.0 - sim.t / sim.level.max_steps, sim.level.index / NUM_LEVELS, cx / n, cy / n)
+        vec[-len(SUPPORT_NAMES) :] = [min(v, 4) / 4.0 for v in sim.support_uses.values()]  # in SUPPORT_NAMES order
+        _picture(img, vec, (sim.ints, sim.floats, sim.kinds), sim.n_own,
+                 (sim.visible, sim.known_mines, sim.detected, sim.last_known, sim.last_seen), sim.level.fog,
+                 sim.has_mines, sim.t)  # fmt: skip
         self._token_mask = self.language.token_mask(sim)
-        return {"image": img, "vector": np.array(vec, dtype=np.float32), "token_mask": self._token_mask.copy()}
+        return {"image": img, "vector": vec, "token_mask": self._token_mask.copy()}
 
     def _distance_potential(self) -> float:
+        """Minus the living own units' mean straight-line distance to the target area, over the map size."""
         sim = self.sim
         assert sim is not None
-        x0, y0, x1, y1 = sim.scenario.target
-        alive = [u for u in sim.own if u.alive]
-        if not alive:
-            return 0.0
-        d = 0.0
-        for u in alive:
-            dx = max(x0 - u.x, 0, u.x - x1)
-            dy = max(y0 - u.y, 0, u.y - y1)
-            d += math.hypot(dx, dy)
-        return -d / len(alive) / self.map_size
+        return float(_distance_potential(sim.ints, sim.n_own, sim.target_box)) / self.map_size
 
     def spatial_probe(
         self, obs: dict[str, np.ndarray], unit: int = 0, stride: int = 1

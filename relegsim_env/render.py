@@ -6,7 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from relegsim_env.core.sim import LAST_KNOWN_DECAY, Simulation
+from relegsim_env.core.rules import LAST_KNOWN_DECAY
+from relegsim_env.core.sim import Simulation
 from relegsim_env.core.terrain import COLORS
 
 OWN_COLOR = np.array([30, 90, 255], dtype=np.uint8)

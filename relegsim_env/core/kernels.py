@@ -134,6 +134,44 @@ def shortest_paths(
 
 
 @numba.njit(cache=True)
+def path_slot(
+    nbr: np.ndarray,
+    w: np.ndarray,
+    w_range: np.ndarray,
+    paths: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    goal: int,
+    near: int,
+    margin: float,
+) -> int:
+    """The slot of the path-field cache that holds a field towards ``goal`` exact at least up to the cost of cell
+    ``near`` plus ``margin`` (``near < 0``: complete), computing it when missing or too short.
+
+    ``paths = (dist, pred, bound, slot_of_goal, count)``: per slot the field, its next steps and the cost up to
+    which it is exact; per cell the slot holding its field (-1: none); the slots in use. A full cache is emptied.
+    Fields are exact where they are held whatever was asked before (:func:`shortest_paths`), so what a
+    unit reads does not depend on the cache.
+    """
+    dist, pred, bound, slot_of, count = paths
+    s = slot_of[goal]
+    if s >= 0:
+        b = bound[s]
+        if b == np.inf or (near >= 0 and dist[s, near] + margin < b):  # inf + margin < bound is False
+            return s
+    else:
+        if count[0] == dist.shape[0]:
+            slot_of[:] = -1
+            count[0] = 0
+        s = count[0]
+        count[0] += 1
+        slot_of[goal] = s
+    d, p, b = shortest_paths(nbr, w, w_range[0], w_range[1], goal, near, margin)
+    dist[s] = d
+    pred[s] = p
+    bound[s] = b
+    return s
+
+
+@numba.njit(cache=True)
 def step_range(nbr: np.ndarray, w: np.ndarray) -> tuple[float, float]:
     """The cheapest and the dearest step of a neighbour table (``inf, 0`` when there is none)."""
     w_min = np.inf

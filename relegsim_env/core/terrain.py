@@ -17,6 +17,7 @@ import numpy as np
 from relegsim_env.core import kernels
 
 INF = math.inf
+PATH_SLOTS = 64  # path fields a terrain keeps (one per move goal; emptied when full)
 
 
 @dataclass(frozen=True)
@@ -152,8 +153,18 @@ class Terrain:
         self.concealment = CONCEALMENT[self.field]
         self.los_block = LOS_BLOCK[self.field]
         self._nbr, self._step_cost = kernels.movement_table(self.move_cost, True)
-        self._step_range = kernels.step_range(self._nbr, self._step_cost)
-        self._distance_cache: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
+        self._step_range = np.array(kernels.step_range(self._nbr, self._step_cost))
+        # The path-field cache (kernels.path_slot): fields, next steps, exact-up-to bounds, slot per goal, slots used.
+        # np.empty only reserves the slots; a slot's pages are touched when a field is first written into it.
+        self.paths = (
+            np.empty((PATH_SLOTS, n * n)),
+            np.empty((PATH_SLOTS, n * n), dtype=np.int32),
+            np.empty(PATH_SLOTS),
+            np.full(n * n, -1, dtype=np.int64),
+            np.zeros(1, dtype=np.int64),
+        )
+        # What the compiled movement reads (relegsim_env.core.rules.move).
+        self.movement = (self.los_block, self.elevation, self.move_cost, self._nbr, self._step_cost, self._step_range)
         self._los_cache: dict[int, bool] = {}
         self._view_cache: dict[tuple[int, int], np.ndarray] = {}
         ys, xs = np.mgrid[0:n, 0:n]
@@ -166,19 +177,14 @@ class Terrain:
 
         With ``near`` the field only needs to be exact up to the cost of cell ``near`` plus ``margin`` (a unit
         at ``near`` walking towards ``cell`` reads nothing farther); cells beyond that may read ``inf``. Every
-        value it does hold equals the complete field's, so callers see the same paths either way.
+        value it does hold equals the complete field's, so callers see the same paths either way. The cache is
+        :attr:`paths` (:func:`relegsim_env.core.kernels.path_slot`), which the compiled movement shares; this
+        returns copies, since a slot is overwritten when its field is extended.
         """
-        hit = self._distance_cache.get(cell)
-        if hit is not None and (
-            hit[2] == INF or (near is not None and hit[0][near] + margin < hit[2])  # inf + margin < bound is False
-        ):
-            return hit[0], hit[1]
-        stop = -1 if near is None else near
-        dist, pred, bound = kernels.shortest_paths(self._nbr, self._step_cost, *self._step_range, cell, stop, margin)
-        if len(self._distance_cache) > 256:
-            self._distance_cache.clear()
-        self._distance_cache[cell] = (dist, pred, bound)
-        return dist, pred
+        s = kernels.path_slot(
+            self._nbr, self._step_cost, self._step_range, self.paths, cell, -1 if near is None else near, margin
+        )
+        return self.paths[0][s].copy(), self.paths[1][s].copy()
 
     def nearest_passable(self, x: int, y: int) -> tuple[int, int]:
         """The passable cell closest (straight line) to ``(x, y)``."""
