@@ -4,8 +4,8 @@
 
 Each part is timed by wrapping it on this one env (the timers add a little to every part). Parts: the whole
 ``step``, the resets, and inside a step: the simulation's ``step`` and, within it, its phases (the defender's
-decisions, goals and movement with their path fields, who sees whom, the attacker's picture, fire); the
-observation, the parser and the guide's sentence.
+decisions, goals and movement with their path fields, the cells the attacker sees, and the rest in one compiled
+call: who detects whom, the attacker's picture, fire, resupply); the observation, the parser and the guide.
 """
 
 from __future__ import annotations
@@ -32,8 +32,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     args = parser.parse_args(argv)
     guided = (args.level,) if args.mode == "guide" else ()
     env = ReLeGSimEnv(level=args.level, guided_levels=guided, guides={args.level: "rule_agents:FlankingAttackAgent"})
-    parts = ("step", "reset", "sim_step", "defender", "movement", "contacts", "sensing", "fire", "observation", "parse",
-             "guide")  # fmt: skip
+    parts = ("step", "reset", "sim_step", "defender", "movement", "view", "resolve", "observation", "parse", "guide")
     spent: dict[str, float] = dict.fromkeys(parts, 0.0)
 
     def timed(key: str, fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -48,9 +47,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         return wrapper
 
     # The simulation calls its phases through the module and the class, so patching those times every call.
-    patches = [(rules, "move", "movement"), (rules, "fire", "fire"), (Simulation, "step", "sim_step"),
-               (Simulation, "_defender_orders", "defender"), (Simulation, "_contacts", "contacts"),
-               (Simulation, "_sense", "sensing")]  # fmt: skip
+    patches = [(rules, "defender_orders", "defender"), (rules, "move", "movement"), (rules, "resolve", "resolve"),
+               (Simulation, "step", "sim_step"), (Simulation, "_update_view", "view")]  # fmt: skip
     originals = [(owner, name, getattr(owner, name)) for owner, name, _ in patches]
     for owner, name, key in patches:
         setattr(owner, name, timed(key, getattr(owner, name)))

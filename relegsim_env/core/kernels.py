@@ -245,12 +245,59 @@ def view_shed(los_block: np.ndarray, elevation: np.ndarray, x: int, y: int, radi
     """Boolean raster of the cells within ``radius`` (Euclidean) that an observer at ``(x, y)`` sees."""
     n = los_block.shape[0]
     out = np.zeros((n, n), dtype=np.bool_)
+    _view_box(out, los_block, elevation, x, y, radius)
+    return out
+
+
+@numba.njit(cache=True)
+def _view_box(out: np.ndarray, los_block: np.ndarray, elevation: np.ndarray, x: int, y: int, radius: int) -> None:
+    """Write the view shed into ``out`` over the square of side ``2 * radius + 1`` around ``(x, y)`` only."""
+    n = los_block.shape[0]
     h0 = elevation[y, x] + EYE_HEIGHT
     for cy in range(max(0, y - radius), min(n, y + radius + 1)):
         for cx in range(max(0, x - radius), min(n, x + radius + 1)):
-            if (cx - x) ** 2 + (cy - y) ** 2 <= radius * radius:
-                out[cy, cx] = _sees(los_block, elevation, x, y, h0, cx, cy)
-    return out
+            inside = (cx - x) ** 2 + (cy - y) ** 2 <= radius * radius
+            out[cy, cx] = inside and _sees(los_block, elevation, x, y, h0, cx, cy)
+
+
+@numba.njit(cache=True)
+def add_view(
+    visible: np.ndarray,
+    views: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    los_block: np.ndarray,
+    elevation: np.ndarray,
+    x: int,
+    y: int,
+    radius: int,
+) -> None:
+    """``visible |= view_shed(x, y, radius)``, from a cache of view sheds.
+
+    ``views = (store, keys, slots, count)``: per slot a raster that is valid around its observer (the square of
+    :func:`_view_box`), and an open-addressing table from ``(cell, radius)`` keys to slots (key -1: free), with the
+    slots in use in ``count``. A full store is emptied. Only the square around the observer is read and or-ed.
+    """
+    store, keys, slots, count = views
+    n = los_block.shape[0]
+    key = (y * n + x) * 256 + radius
+    size = keys.shape[0]
+    h = (key * 2654435761) % size
+    while keys[h] != -1 and keys[h] != key:
+        h = (h + 1) % size
+    if keys[h] == key:
+        s = slots[h]
+    else:
+        if count[0] == store.shape[0]:
+            keys[:] = -1
+            count[0] = 0
+            h = (key * 2654435761) % size
+        s = count[0]
+        count[0] += 1
+        keys[h], slots[h] = key, s
+        _view_box(store[s], los_block, elevation, x, y, radius)
+    for cy in range(max(0, y - radius), min(n, y + radius + 1)):
+        for cx in range(max(0, x - radius), min(n, x + radius + 1)):
+            if store[s, cy, cx]:
+                visible[cy, cx] = True
 
 
 @numba.njit(cache=True)

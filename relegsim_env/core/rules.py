@@ -23,7 +23,8 @@ import math
 import numba
 import numpy as np
 
-from relegsim_env.core.kernels import mutual_sight, path_slot
+from relegsim_env.core.kernels import add_view, mutual_sight, path_slot
+from relegsim_env.core.kernels import contacts as pair_contacts
 
 OWN, ENEMY = 0, 1
 # Postures
@@ -105,6 +106,23 @@ def unit_rows(ints: np.ndarray, kinds: np.ndarray, rows: np.ndarray, concealment
         out[k, 5] = (1.0 - np.float64(concealment[y, x])) * (HIDE_DETECTION if ints[g, POSTURE] == HIDDEN else 1.0)
         out[k, 6] = 1.0 if ints[g, SIDE] == OWN and t <= ints[g, EXPOSED] else 0.0
     return out
+
+
+@numba.njit(cache=True)
+def contacts_of(
+    ints: np.ndarray, kinds: np.ndarray, n_own: int, sight: tuple[np.ndarray, np.ndarray, np.ndarray], t: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Distances, sight and detections between all own units and all enemies (:func:`kernels.contacts` on
+    :func:`unit_rows`): ``dist``, ``sees`` and ``own_finds`` ``(own, enemy)``, ``enemy_finds`` ``(enemy, own)``.
+    ``sight = (concealment, los_block, elevation)``."""
+    concealment, los_block, elevation = sight
+    n_enemy = ints.shape[0] - n_own
+    if n_own == 0 or n_enemy == 0:
+        none = np.zeros((n_own, n_enemy), dtype=np.bool_)
+        return np.zeros((n_own, n_enemy)), none, none.copy(), np.zeros((n_enemy, n_own), dtype=np.bool_)
+    own = unit_rows(ints, kinds, np.arange(n_own), concealment, t)
+    enemies = unit_rows(ints, kinds, np.arange(n_own, ints.shape[0]), concealment, t)
+    return pair_contacts(own, enemies, los_block, elevation)
 
 
 @numba.njit(cache=True)
@@ -319,22 +337,25 @@ def cover_towards(
 def defender_orders(
     ints: np.ndarray,
     floats: np.ndarray,
+    kinds: np.ndarray,
     n_own: int,
-    found: np.ndarray,
     style: int,
     t: int,
     box: np.ndarray,
+    sight: tuple[np.ndarray, np.ndarray, np.ndarray],
     cover: np.ndarray,
     passable: np.ndarray,
 ) -> None:
     """The scripted defence, per living defender that is not still on its way somewhere.
 
-    ``found[j, i]``: defender ``j`` detects own unit ``i`` (read only for the styles and orders that need it). In
-    order: a counter-attacking defender that sees an attacker weaker than ``COUNTERATTACK_RATIO`` of its own strength
-    within ``COUNTERATTACK_RANGE`` attacks the weakest it sees; an attacking defender outside the area that sees no
-    one falls back to its home cell; a repositioning or counter-attacking one that sees attackers moves, every 10th
+    Who the defenders detect (:func:`contacts_of`, before anyone moves) is computed only once a defender's style
+    or order needs it, since the hold style rarely does. In order: a counter-attacking defender that sees an
+    attacker weaker than ``COUNTERATTACK_RATIO`` of its own strength within ``COUNTERATTACK_RANGE`` attacks the
+    weakest it sees; an attacking defender outside the area that sees no one falls back to its home cell; a
+    repositioning or counter-attacking one that sees attackers moves, every 10th
     step, to cover facing the nearest (:func:`cover_towards`); one that reached its cell holds.
     """
+    found = np.zeros((0, 0), dtype=np.bool_)
     for g in range(n_own, ints.shape[0]):
         if ints[g, ALIVE] == 0:
             continue
@@ -345,6 +366,8 @@ def defender_orders(
             continue  # finish the current move (reinforcements, repositioning)
         seen, weak, threat = False, -1, -1
         if style != HOLD_STYLE or order == ATTACK:
+            if found.shape[0] == 0:
+                found = contacts_of(ints, kinds, n_own, sight, t)[3]
             weak_strength, threat_d = np.inf, np.inf
             for i in range(n_own):
                 if ints[i, ALIVE] != 0 and found[j, i]:
@@ -405,6 +428,53 @@ def detect(
         if seen:
             last_known[j, 0], last_known[j, 1] = ints[g, X], ints[g, Y]
             last_seen[j] = t
+
+
+@numba.njit(cache=True)
+def resolve(
+    ints: np.ndarray,
+    floats: np.ndarray,
+    kinds: np.ndarray,
+    n_own: int,
+    picture: tuple[np.ndarray, np.ndarray, np.ndarray],
+    reveals: np.ndarray,
+    fog: bool,
+    t: int,
+    box: np.ndarray,
+    terrain: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    tally: np.ndarray,
+) -> None:
+    """The phases after movement, in order: who sees and detects whom (:func:`contacts_of`), the attacker's picture
+    (:func:`detect`), fire (:func:`fire`), resupply (:func:`recharge`).
+
+    ``picture = (detected, last_known, last_seen)``, ``terrain = (concealment, los_block, elevation, cover)``.
+    """
+    detected, last_known, last_seen = picture
+    concealment, los_block, elevation, cover = terrain
+    contacts = contacts_of(ints, kinds, n_own, (concealment, los_block, elevation), t)
+    detect(ints, n_own, contacts[2], fog, reveals, detected, last_known, last_seen, t)
+    fire(ints, floats, kinds, n_own, contacts, detected, last_known, last_seen, fog, t, box, cover, elevation, tally)
+    recharge(ints, floats, kinds, n_own, detected, t)
+
+
+@numba.njit(cache=True)
+def visible_cells(
+    ints: np.ndarray,
+    kinds: np.ndarray,
+    n_own: int,
+    views: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    los_block: np.ndarray,
+    elevation: np.ndarray,
+) -> np.ndarray:
+    """The cells the living own units see: the union of their view sheds over their sensor ranges (x
+    ``OBSERVE_SENSOR`` while observing, rounded down), from the terrain's cache (:func:`kernels.add_view`)."""
+    n = los_block.shape[0]
+    visible = np.zeros((n, n), dtype=np.bool_)
+    for i in range(n_own):
+        if ints[i, ALIVE] != 0:
+            radius = int(kinds[i, SENSOR] * (OBSERVE_SENSOR if ints[i, POSTURE] == OBSERVING else 1.0))
+            add_view(visible, views, los_block, elevation, ints[i, X], ints[i, Y], radius)
+    return visible
 
 
 # ---------------------------------------------------------------------------------------------- fire

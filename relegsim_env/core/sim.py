@@ -30,7 +30,6 @@ from relegsim_env.core.rules import (
     MOVE,
     NORMAL,
     OBSERVE,
-    OBSERVE_SENSOR,
     OBSERVING,
     OWN,
     RECHARGE,
@@ -214,6 +213,10 @@ class Simulation:
         self.hold_count = 0
         self.outcome: str | None = None  # "win" / "loss"
         self.flank_offset = max(4, n // 8)
+        t = self.terrain
+        self._sight = (t.concealment, t.los_block, t.elevation)
+        self._resolve_terrain = (t.concealment, t.los_block, t.elevation, t.cover)
+        self._picture = (self.detected, self.last_known, self.last_seen)
         self._sense()
 
     @property
@@ -342,7 +345,9 @@ class Simulation:
         if self.outcome is not None:
             return
         self._arrivals()
-        self._defender_orders()
+        if self.enemies:
+            rules.defender_orders(self.ints, self.floats, self.kinds, self.n_own, self._style, self.t, self.target_box,
+                                  self._sight, self.terrain.cover, self.terrain.passable)  # fmt: skip
         rules.move(self.ints, self.floats, self.kinds, self.n_own, self.detected, self.last_known, self.known_mines,
                    self.mines, self.terrain.movement, self.terrain.paths, SUPPORT_KINDS["mines"].damage, self.t,
                    self.tally)  # fmt: skip
@@ -350,12 +355,10 @@ class Simulation:
         if self.has_mines:
             rules.mine_hits(self.ints, self.floats, self.mines, SUPPORT_KINDS["mines"].damage, self.t, self.detected,
                             self.tally)  # fmt: skip
-        contacts = self._contacts()  # after movement, support and mines: who sees and detects whom now
-        self._sense(contacts)
-        rules.fire(self.ints, self.floats, self.kinds, self.n_own, contacts, self.detected, self.last_known,
-                   self.last_seen, self.level.fog, self.t, self.target_box, self.terrain.cover, self.terrain.elevation,
-                   self.tally)  # fmt: skip
-        rules.recharge(self.ints, self.floats, self.kinds, self.n_own, self.detected, self.t)
+        # After movement, support and mines: what the attacker sees, who detects whom, fire, resupply.
+        self._update_view()
+        rules.resolve(self.ints, self.floats, self.kinds, self.n_own, self._picture, self._live_reveals(),
+                      self.level.fog, self.t, self.target_box, self._resolve_terrain, self.tally)  # fmt: skip
         self.t += 1
         self._judge()
 
@@ -376,15 +379,6 @@ class Simulation:
                 return c
         return self.scenario.target_center
 
-    def _defender_orders(self) -> None:
-        """Scripted defence (:func:`rules.defender_orders`); who detects whom is asked for only when it matters."""
-        if not self.enemies:
-            return
-        needs_contacts = self._style != rules.HOLD_STYLE or bool((self.ints[self.n_own :, rules.ORDER] == ATTACK).any())
-        found = self._contacts()[3] if needs_contacts else _NO_CONTACTS
-        rules.defender_orders(self.ints, self.floats, self.n_own, found, self._style, self.t, self.target_box,
-                              self.terrain.cover, self.terrain.passable)  # fmt: skip
-
     # ------------------------------------------------------------------ sensing
     def _detects(self, observer: Unit, target: Unit) -> bool:
         """Whether ``observer`` detects ``target`` now (the rule is in :meth:`_contacts`)."""
@@ -397,13 +391,12 @@ class Simulation:
         shortened by the concealment of the target's cell and to ``HIDE_DETECTION`` of it while the target hides;
         an own unit that scanned in the last ``EXPOSED_STEPS`` steps is detected within twice the sensor range
         anyway; within 1.5 cells always. The pairwise loops run in :func:`kernels.contacts`, the tables come from
-        :func:`rules.unit_rows`.
+        :func:`rules.unit_rows`; the step itself calls :func:`rules.contacts_of`.
         """
+        if rows_a is None and rows_b is None:
+            return rules.contacts_of(self.ints, self.kinds, self.n_own, self._sight, self.t)
         a = self._own_rows if rows_a is None else rows_a
         b = self._enemy_rows if rows_b is None else rows_b
-        if not len(a) or not len(b):
-            return (np.zeros((len(a), len(b))), np.zeros((len(a), len(b)), dtype=bool),
-                    np.zeros((len(a), len(b)), dtype=bool), np.zeros((len(b), len(a)), dtype=bool))  # fmt: skip
         t = self.terrain
         return kernels.contacts(
             rules.unit_rows(self.ints, self.kinds, a, t.concealment, self.t),
@@ -412,25 +405,26 @@ class Simulation:
             t.elevation,
         )
 
-    def _sense(self, contacts: Contacts | None = None) -> None:
-        """Update the attacker's picture: detections, last-known positions, visible cells, known mines."""
+    def _live_reveals(self) -> np.ndarray:
+        """Drop the reveals that ran out; the others as rows ``(x, y, radius)``."""
         self.reveals = [r for r in self.reveals if r[0] >= self.t]
-        fog = self.level.fog
-        finds = (contacts or self._contacts())[2] if fog else _NO_CONTACTS
-        reveals = np.array([r[1:] for r in self.reveals], dtype=np.float64).reshape(-1, 3) if self.reveals else _NO_REVEALS
-        rules.detect(self.ints, self.n_own, finds, fog, reveals, self.detected, self.last_known, self.last_seen, self.t)
-        if not fog:
+        return np.array([r[1:] for r in self.reveals], dtype=np.float64).reshape(-1, 3) if self.reveals else _NO_REVEALS
+
+    def _sense(self) -> None:
+        """Update the attacker's picture: visible cells, known mines, detections, last-known positions."""
+        self._update_view()
+        finds = self._contacts()[2]
+        rules.detect(self.ints, self.n_own, finds, self.level.fog, self._live_reveals(), self.detected,
+                     self.last_known, self.last_seen, self.t)  # fmt: skip
+
+    def _update_view(self) -> None:
+        """The cells the living own units see (:func:`rules.visible_cells`) and the mines among them."""
+        if not self.level.fog:
             if self.has_mines:
                 self.known_mines = self.mines > 0
             return
-        visible = None
-        for (x, y, alive, posture), sensor in zip(self.ints[: self.n_own, _SIGHT_COLUMNS].tolist(),
-                                                  self.kinds[: self.n_own, rules.SENSOR].tolist(), strict=True):  # fmt: skip
-            if not alive:
-                continue
-            view = self.terrain.view(x, y, int(sensor * (OBSERVE_SENSOR if posture == OBSERVING else 1.0)))
-            visible = view.copy() if visible is None else np.logical_or(visible, view, out=visible)
-        self.visible = np.zeros_like(self.visible) if visible is None else visible
+        t = self.terrain
+        self.visible = rules.visible_cells(self.ints, self.kinds, self.n_own, t.views, t.los_block, t.elevation)
         if self.has_mines:
             self.known_mines |= (self.mines > 0) & self.visible
 
@@ -468,6 +462,4 @@ class Simulation:
             self.outcome = "loss"
 
 
-_NO_CONTACTS = np.zeros((0, 0), dtype=bool)  # what a phase gets for a table it does not read this step
 _NO_REVEALS = np.zeros((0, 3))
-_SIGHT_COLUMNS = [rules.X, rules.Y, rules.ALIVE, rules.POSTURE]

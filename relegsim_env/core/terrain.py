@@ -18,6 +18,7 @@ from relegsim_env.core import kernels
 
 INF = math.inf
 PATH_SLOTS = 64  # path fields a terrain keeps (one per move goal; emptied when full)
+VIEW_SLOTS = 256  # view sheds a terrain keeps (one per observer cell and range; emptied when full)
 
 
 @dataclass(frozen=True)
@@ -166,7 +167,13 @@ class Terrain:
         # What the compiled movement reads (relegsim_env.core.rules.move).
         self.movement = (self.los_block, self.elevation, self.move_cost, self._nbr, self._step_cost, self._step_range)
         self._los_cache: dict[int, bool] = {}
-        self._view_cache: dict[tuple[int, int], np.ndarray] = {}
+        # The view-shed cache (kernels.add_view): rasters, an open-addressing table of (cell, radius) keys, slots used.
+        self.views = (
+            np.empty((VIEW_SLOTS, n, n), dtype=bool),
+            np.full(4 * VIEW_SLOTS, -1, dtype=np.int64),
+            np.zeros(4 * VIEW_SLOTS, dtype=np.int64),
+            np.zeros(1, dtype=np.int64),
+        )
         ys, xs = np.mgrid[0:n, 0:n]
         self._grid_y = ys
         self._grid_x = xs
@@ -218,15 +225,9 @@ class Terrain:
         return hit
 
     def view(self, x: int, y: int, radius: int) -> np.ndarray:
-        """Boolean raster of the cells seen from ``(x, y)`` within ``radius``. Cached per cell and radius."""
-        key = (y * self.size + x, radius)
-        hit = self._view_cache.get(key)
-        if hit is None:
-            hit = kernels.view_shed(self.los_block, self.elevation, x, y, radius)
-            if len(self._view_cache) > 4096:
-                self._view_cache.clear()
-            self._view_cache[key] = hit
-        return hit
+        """Boolean raster of the cells seen from ``(x, y)`` within ``radius`` (the simulation or-s cached ones in
+        :func:`kernels.add_view`)."""
+        return kernels.view_shed(self.los_block, self.elevation, x, y, radius)
 
     # ------------------------------------------------------------------ loading
     @classmethod
