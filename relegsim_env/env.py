@@ -56,6 +56,21 @@ VECTOR_SIZE = 4 + MAX_OWN_UNITS * OWN_FEATURES + MAX_ENEMY_UNITS * ENEMY_FEATURE
 
 
 @numba.njit(cache=True)
+def _cell_planes(img: np.ndarray, visible: np.ndarray, known_mines: np.ndarray, fog: bool, has_mines: bool) -> None:
+    """The ``visible`` plane under fog (without fog the static planes hold 255) and the ``known_mines`` plane."""
+    n = img.shape[1]
+    if fog:
+        for y in range(n):
+            for x in range(n):
+                img[6, y, x] = 255 if visible[y, x] else 0
+    if has_mines:
+        for y in range(n):
+            for x in range(n):
+                if known_mines[y, x]:
+                    img[10, y, x] = 255
+
+
+@numba.njit(cache=True)
 def _picture(
     img: np.ndarray,
     vec: np.ndarray,
@@ -65,25 +80,28 @@ def _picture(
     fog: bool,
     has_mines: bool,
     t: int,
+    header: tuple[float, float, float, float],
+    supports: tuple[int, ...],
 ) -> None:
-    """Write the per-step image planes and the unit features of the vector (the rest of ``img`` / ``vec`` is set).
+    """Write the per-step image planes into ``img`` (a copy of the static planes) and the vector into ``vec`` (zeros).
 
     Planes: ``visible`` (255 without fog), own units and detected enemies as 64 + 191 x strength share at their
-    cells, last-known enemies fading over ``LAST_KNOWN_DECAY`` steps, known mines. Vector from offset 4, per own
-    unit slot (:data:`OWN_FEATURES`): alive, x / n, y / n, strength and ammunition shares, posture one-hot (normal,
-    hidden, observing), order one-hot (:data:`ORDER_KINDS`), the move's or attack's target cell / n; then per enemy
-    slot (:data:`ENEMY_FEATURES`): detected, the cell it is known at / n, strength share while detected, the age of a
-    last-known cell / ``LAST_KNOWN_DECAY``. Empty slots stay 0. ``sim_tables = (ints, floats, kinds)``,
-    ``picture = (visible, known_mines, detected, last_known, last_seen)``.
+    cells, last-known enemies fading over ``LAST_KNOWN_DECAY`` steps, known mines. Vector: the ``header`` (time
+    left, level / number of levels, target centre x / n, y / n); per own unit slot (:data:`OWN_FEATURES`): alive,
+    x / n, y / n, strength and ammunition shares, posture one-hot (normal, hidden, observing), order one-hot
+    (:data:`ORDER_KINDS`), the move's or attack's target cell / n; per enemy slot (:data:`ENEMY_FEATURES`):
+    detected, the cell it is known at / n, strength share while detected, the age of a last-known cell /
+    ``LAST_KNOWN_DECAY``; each support asset's uses left (at most 4) / 4. Empty slots stay 0.
+    ``sim_tables = (ints, floats, kinds)``, ``picture = (visible, known_mines, detected, last_known, last_seen)``.
     """
     ints, floats, kinds = sim_tables
     visible, known_mines, detected, last_known, last_seen = picture
     n = img.shape[1]
-    for y in range(n):
-        for x in range(n):
-            img[6, y, x] = 255 if (not fog or visible[y, x]) else 0
-            if has_mines and known_mines[y, x]:
-                img[10, y, x] = 255
+    _cell_planes(img, visible, known_mines, fog, has_mines)
+    for k in range(4):
+        vec[k] = header[k]
+    for k in range(len(supports)):
+        vec[vec.shape[0] - len(supports) + k] = min(supports[k], 4) / 4.0
     for i in range(n_own):
         if ints[i, rules.ALIVE] == 0:
             continue
@@ -390,6 +408,8 @@ class ReLeGSimEnv(gym.Env):
         img[4] = np.isin(t.field, (HILL, URBAN)) * 255
         x0, y0, x1, y1 = scenario.target
         img[5, y0 : y1 + 1, x0 : x1 + 1] = 255
+        if not scenario.level.fog:
+            img[6] = 255  # everything is visible
         return img
 
     def _observation(self) -> dict[str, np.ndarray]:
@@ -399,11 +419,10 @@ class ReLeGSimEnv(gym.Env):
         img = self._static.copy()
         vec = np.zeros(VECTOR_SIZE, dtype=np.float32)
         cx, cy = sim.scenario.target_center
-        vec[:4] = (1.0 - sim.t / sim.level.max_steps, sim.level.index / NUM_LEVELS, cx / n, cy / n)
-        vec[-len(SUPPORT_NAMES) :] = [min(v, 4) / 4.0 for v in sim.support_uses.values()]  # in SUPPORT_NAMES order
+        header = (1.0 - sim.t / sim.level.max_steps, sim.level.index / NUM_LEVELS, cx / n, cy / n)
         _picture(img, vec, (sim.ints, sim.floats, sim.kinds), sim.n_own,
                  (sim.visible, sim.known_mines, sim.detected, sim.last_known, sim.last_seen), sim.level.fog,
-                 sim.has_mines, sim.t)  # fmt: skip
+                 sim.has_mines, sim.t, header, tuple(sim.support_uses.values()))  # fmt: skip
         self._token_mask = self.language.token_mask(sim)
         return {"image": img, "vector": vec, "token_mask": self._token_mask.copy()}
 

@@ -21,10 +21,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from gymnasium import spaces
 
 from relegsim_env.core.levels import MAX_ENEMY_UNITS, MAX_OWN_UNITS, SUPPORT_NAMES
+from relegsim_env.core.rules import ALIVE
 from relegsim_env.core.sim import Command, DropCommand, Simulation, UnitCommand
 
 WORDS: tuple[str, ...] = (
@@ -92,6 +94,33 @@ RULES: tuple[tuple[int, tuple[str, ...], int], ...] = (
     (DONE, (COLON,), DONE),
     (REJECT, (COLON,), REJECT),
 )
+
+
+@numba.njit(cache=True)
+def _split_commands(
+    ids: np.ndarray, mask: np.ndarray, allowed: np.ndarray, nxt: np.ndarray, state_rows: np.ndarray, colon: int
+) -> np.ndarray:
+    """Split a sentence at ``<colon>`` tokens and check each command: rows ``(start, end, ok)``.
+
+    A command is ok when every token is allowed by the base grammar (``allowed`` / ``nxt``, from ``START``) and by
+    the token mask's row for its state, and it ends in a complete state (``SIDE_OPT`` or ``END``).
+    """
+    out = np.zeros((ids.shape[0] + 1, 3), dtype=np.int64)
+    n_out, start, state, ok = 0, 0, START, True
+    for i in range(ids.shape[0] + 1):
+        t = ids[i] if i < ids.shape[0] else colon
+        if t == colon:
+            if i > start:
+                out[n_out, 0], out[n_out, 1] = start, i
+                out[n_out, 2] = 1 if ok and (state == SIDE_OPT or state == END) else 0
+                n_out += 1
+            start, state, ok = i + 1, START, True
+        elif ok:
+            if t < 0 or t >= allowed.shape[1] or state == REJECT or not (allowed[state, t] and mask[state_rows[state], t]):
+                ok = False
+            else:
+                state = nxt[state, t]
+    return out[:n_out]
 
 
 class Vocabulary:
@@ -177,13 +206,14 @@ class Language:
                     self.base_next[state, t] = nxt
         self.base_allowed = self.base_next != REJECT
         self.base_allowed[REJECT, vocab.colon] = True
+        self._state_rows = np.array([STATE_ROW[b] for b in range(B)], dtype=np.int64)
         self.min_remaining = self._min_remaining()
         self.grammar = self._positional_automaton()
         # Plain-Python copies for the per-step walks (numpy scalar indexing costs more than the work itself).
         self._transitions_list = self.grammar.transitions.tolist()
         self._allowed_list = self.grammar.allowed.tolist()
         self._rows_list = self.grammar.mask_rows.tolist()
-        self._mask_cache: dict[tuple[tuple[bool, ...], bytes, tuple[bool, ...]], np.ndarray] = {}
+        self._mask_cache: dict[tuple[bytes, bytes, tuple[bool, ...]], np.ndarray] = {}
         self.action_space = TokenActionSpace(self.grammar, sentence_length)
         self.num_mask_rows = len(MASK_ROWS)
 
@@ -232,13 +262,13 @@ class Language:
     def token_mask(self, sim: Simulation) -> np.ndarray:
         """``(K, V)`` uint8: which tokens the current state allows in each kind of slot."""
         key = (
-            tuple(u.alive for u in sim.own),
+            sim.ints[: sim.n_own, ALIVE].tobytes(),
             sim.detected[: len(sim.enemies)].tobytes(),
             tuple(v > 0 for v in sim.support_uses.values()),
         )
         mask = self._mask_cache.get(key)
         if mask is None:  # few distinct states per episode: cache them (read-only copies go out)
-            alive = [u.index for u in sim.own if u.alive]
+            alive = np.flatnonzero(sim.ints[: sim.n_own, ALIVE]).tolist()
             detected = np.flatnonzero(sim.detected[: len(sim.enemies)]).tolist()
             supports = [a for a in SUPPORT_NAMES if sim.support_uses.get(a, 0) > 0]
             mask = self.mask_from(alive, detected, supports)
@@ -308,35 +338,26 @@ class Language:
         :return: the valid commands in order, and the number of invalid ones
         """
         toks = np.asarray(tokens).reshape(-1)
+        if toks.dtype.kind in "iu":
+            ids = toks.astype(np.int64, copy=False)
+        else:  # floats that hold whole numbers count as those tokens; anything else is no token (-1)
+            ids = np.array(
+                [int(r) if isinstance(r, int | float) and float(r).is_integer() else -1 for r in toks.tolist()],
+                dtype=np.int64,
+            )
+        mask = np.ascontiguousarray(token_mask, dtype=np.uint8)
+        segments = _split_commands(ids, mask, self.base_allowed, self.base_next, self._state_rows, self.vocab.colon)
         commands: list[Command] = []
         invalid = 0
-        segment: list[int] = []
-        for raw in [*toks.tolist(), self.vocab.colon]:
-            t = int(raw) if isinstance(raw, int | float) and float(raw).is_integer() else -1
-            if t == self.vocab.colon:
-                if segment:
-                    cmd = self._parse_command(segment, token_mask)
-                    if cmd is None:
-                        invalid += 1
-                    else:
-                        commands.append(cmd)
-                    segment = []
-                continue
-            segment.append(t)
+        for start, end, ok in segments.tolist():
+            if ok:
+                commands.append(self._command([self.vocab.tokens[t] for t in ids[start:end].tolist()]))
+            else:
+                invalid += 1
         return commands, invalid
 
-    def _parse_command(self, seg: list[int], token_mask: np.ndarray) -> Command | None:
-        v = self.vocab
-        state = START
-        for t in seg:
-            if not (0 <= t < len(v)):
-                return None
-            if not (self.base_allowed[state, t] and token_mask[STATE_ROW[state], t]) or state == REJECT:
-                return None
-            state = int(self.base_next[state, t])
-        if state not in (SIDE_OPT, END):
-            return None
-        words = [v.tokens[t] for t in seg]
+    def _command(self, words: list[str]) -> Command:
+        """The command of one grammatical, mask-respecting segment of words."""
         if words[0] == "drop":
             return DropCommand(words[1], int(words[3]), int(words[5]))
         unit, verb = int(words[1]), words[2]

@@ -294,10 +294,10 @@ def add_view(
         count[0] += 1
         keys[h], slots[h] = key, s
         _view_box(store[s], los_block, elevation, x, y, radius)
+    view = store[s]
     for cy in range(max(0, y - radius), min(n, y + radius + 1)):
         for cx in range(max(0, x - radius), min(n, x + radius + 1)):
-            if store[s, cy, cx]:
-                visible[cy, cx] = True
+            visible[cy, cx] |= view[cy, cx]
 
 
 @numba.njit(cache=True)

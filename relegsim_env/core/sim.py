@@ -255,8 +255,8 @@ class Simulation:
         off = self.flank_offset
         px = objective[0] + lx * off - ux * 1.5
         py = objective[1] + ly * off - uy * 1.5
-        px = int(np.clip(round(px), 0, self.size - 1))
-        py = int(np.clip(round(py), 0, self.size - 1))
+        px = min(max(round(px), 0), self.size - 1)
+        py = min(max(round(py), 0), self.size - 1)
         return self.terrain.nearest_passable(px, py)
 
     def objective_for(self, unit: Unit) -> tuple[int, int]:
