@@ -123,6 +123,20 @@ def _split_commands(
     return out[:n_out]
 
 
+@numba.njit(cache=True)
+def _walk_is_valid(
+    ids: np.ndarray, mask: np.ndarray, allowed: np.ndarray, transitions: np.ndarray, rows: np.ndarray, state: int
+) -> bool:
+    """Walk the positional automaton from ``state``: every token must be allowed there by the grammar and by the
+    token mask's row of that state."""
+    for i in range(ids.shape[0]):
+        t = ids[i]
+        if t < 0 or t >= allowed.shape[1] or not (allowed[state, t] and mask[rows[state], t]):
+            return False
+        state = transitions[state, t]
+    return True
+
+
 class Vocabulary:
     """The paper's tokens for a map of ``map_size`` cells a side: ``0 … N-1`` then :data:`WORDS`."""
 
@@ -209,10 +223,6 @@ class Language:
         self._state_rows = np.array([STATE_ROW[b] for b in range(B)], dtype=np.int64)
         self.min_remaining = self._min_remaining()
         self.grammar = self._positional_automaton()
-        # Plain-Python copies for the per-step walks (numpy scalar indexing costs more than the work itself).
-        self._transitions_list = self.grammar.transitions.tolist()
-        self._allowed_list = self.grammar.allowed.tolist()
-        self._rows_list = self.grammar.mask_rows.tolist()
         self._mask_cache: dict[tuple[bytes, bytes, tuple[bool, ...]], np.ndarray] = {}
         self.action_space = TokenActionSpace(self.grammar, sentence_length)
         self.num_mask_rows = len(MASK_ROWS)
@@ -309,15 +319,13 @@ class Language:
 
     def is_valid(self, tokens: np.ndarray, token_mask: np.ndarray) -> bool:
         """Whether every token of the sentence passes the combined mask."""
-        rows = token_mask.tolist()
-        allowed, transitions, row_of = self._allowed_list, self._transitions_list, self._rows_list
-        s = self.grammar.initial_state
-        vocab = len(self.vocab)
-        for t in np.asarray(tokens).reshape(-1).tolist():
-            if not (isinstance(t, int) and 0 <= t < vocab) or not (allowed[s][t] and rows[row_of[s]][t]):
-                return False
-            s = transitions[s][t]
-        return True
+        toks = np.asarray(tokens).reshape(-1)
+        if toks.dtype.kind not in "iub":  # tokens are integers
+            return False
+        g = self.grammar
+        mask = np.ascontiguousarray(token_mask, dtype=np.uint8)
+        return bool(_walk_is_valid(toks.astype(np.int64, copy=False), mask, g.allowed, g.transitions, g.mask_rows,
+                                   g.initial_state))  # fmt: skip
 
     def sample(self, rng: np.random.Generator, token_mask: np.ndarray) -> np.ndarray:
         """A uniformly random valid sentence: walk the automaton, drawing each token under the combined mask."""

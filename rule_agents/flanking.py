@@ -32,17 +32,23 @@ class FlankingAttackAgent(RuleAgent):
         self.attacking = False
         self.started = sim.t
 
-    def _target(self, sim: Simulation, u: Unit) -> int | None:
-        known = [e for e in sim.enemies if e.alive and sim.detected[e.index]]
+    @staticmethod
+    def _targets(sim: Simulation, units: list[Unit]) -> dict[int, int | None]:
+        """The nearest detected enemy of each unit (first on ties), ``None`` when none is detected."""
+        known = [(e.index, e.x, e.y) for e in sim.enemies if e.alive and sim.detected[e.index]]
         if not known:
-            return None
-        return min(known, key=lambda e: math.hypot(e.x - u.x, e.y - u.y)).index
+            return dict.fromkeys((u.index for u in units), None)
+        out: dict[int, int | None] = {}
+        for u in units:
+            x, y = u.cell
+            out[u.index] = min(known, key=lambda e: math.hypot(e[1] - x, e[2] - y))[0]
+        return out
 
     def commands(self, sim: Simulation) -> list[Command]:
         units = sim.alive_own()
         if not hasattr(self, "attacking"):
             self.reset(sim)
-        targets = {u.index: self._target(sim, u) for u in units}
+        targets = self._targets(sim, units)
         if all(t is None for t in targets.values()):
             return move_orders(sim, units, self.repeat_orders)
         if not self.sides:

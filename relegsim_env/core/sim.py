@@ -77,41 +77,41 @@ Contacts = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 def _int_column(col: int, doc: str) -> property:
     def get(self: Unit) -> int:
-        return int(self._ints[self.row, col])
+        return self._ints.item(col)  # .item: a Python int straight away, cheaper than int(array[i])
 
     def set_(self: Unit, value: int) -> None:
-        self._ints[self.row, col] = value
+        self._ints[col] = value
 
     return property(get, set_, doc=doc)
 
 
 def _flag_column(col: int, doc: str) -> property:
     def get(self: Unit) -> bool:
-        return bool(self._ints[self.row, col])
+        return self._ints.item(col) != 0
 
     def set_(self: Unit, value: bool) -> None:
-        self._ints[self.row, col] = bool(value)
+        self._ints[col] = bool(value)
 
     return property(get, set_, doc=doc)
 
 
 def _float_column(col: int, doc: str) -> property:
     def get(self: Unit) -> float:
-        return float(self._floats[self.row, col])
+        return self._floats.item(col)
 
     def set_(self: Unit, value: float) -> None:
-        self._floats[self.row, col] = value
+        self._floats[col] = value
 
     return property(get, set_, doc=doc)
 
 
 def _cell_columns(cx: int, cy: int, doc: str, none_below_zero: bool = False) -> property:
     def get(self: Unit) -> tuple[int, int] | None:
-        x, y = int(self._ints[self.row, cx]), int(self._ints[self.row, cy])
+        x, y = self._ints.item(cx), self._ints.item(cy)
         return None if none_below_zero and x < 0 else (x, y)
 
     def set_(self: Unit, value: tuple[int, int] | None) -> None:
-        self._ints[self.row, cx], self._ints[self.row, cy] = (-1, -1) if value is None else value
+        self._ints[cx], self._ints[cy] = (-1, -1) if value is None else value
 
     return property(get, set_, doc=doc)
 
@@ -126,7 +126,7 @@ class Unit:
     __slots__ = ("_floats", "_ints", "index", "kind", "row", "side")
 
     def __init__(self, ints: np.ndarray, floats: np.ndarray, row: int, index: int, side: int, kind: UnitKind) -> None:
-        self._ints, self._floats = ints, floats
+        self._ints, self._floats = ints[row], floats[row]  # views of the unit's rows
         self.row, self.index, self.side, self.kind = row, index, side, kind
 
     x = _int_column(rules.X, "column")
@@ -146,7 +146,7 @@ class Unit:
 
     @property
     def cell(self) -> tuple[int, int]:
-        return int(self._ints[self.row, rules.X]), int(self._ints[self.row, rules.Y])
+        return self._ints.item(rules.X), self._ints.item(rules.Y)
 
     def distance(self, other: Unit) -> float:
         return math.hypot(self.x - other.x, self.y - other.y)
