@@ -32,7 +32,7 @@ from relegsim_env.core.scenario import (
     scenario_rng,
 )
 from relegsim_env.core.sim import Simulation
-from relegsim_env.core.terrain import FOREST, HILL, ROAD, URBAN, WATER, Terrain
+from relegsim_env.core.terrain import FIELD_TYPES, FOREST, HILL, ROAD, URBAN, WATER, Terrain
 from relegsim_env.language import Language
 from relegsim_env.render import render_frame
 
@@ -51,6 +51,10 @@ IMAGE_CHANNELS: tuple[str, ...] = (
 )
 OWN_FEATURES = 2 + 1 + 2 + 3 + len(ORDER_KINDS) + 2  # alive, x, y, strength, ammo, posture(3), order(6), order x, y
 ENEMY_FEATURES = 5  # detected, known x, y, strength, age of the information
+# Image planes 1-4 of each field type (255 where the cell is of that kind), looked up by field code.
+_FIELD_PLANES = np.zeros((4, len(FIELD_TYPES)), dtype=np.uint8)
+for _plane, _codes in enumerate(((WATER,), (ROAD,), (FOREST,), (HILL, URBAN))):
+    _FIELD_PLANES[_plane, list(_codes)] = 255
 N_ORDERS = len(ORDER_KINDS)
 VECTOR_SIZE = 4 + MAX_OWN_UNITS * OWN_FEATURES + MAX_ENEMY_UNITS * ENEMY_FEATURES + len(SUPPORT_NAMES)
 
@@ -402,10 +406,7 @@ class ReLeGSimEnv(gym.Env):
         t = scenario.terrain
         img = np.zeros((len(IMAGE_CHANNELS), self.map_size, self.map_size), dtype=np.uint8)
         img[0] = (t.elevation * 255).astype(np.uint8)
-        img[1] = (t.field == WATER) * 255
-        img[2] = (t.field == ROAD) * 255
-        img[3] = (t.field == FOREST) * 255
-        img[4] = np.isin(t.field, (HILL, URBAN)) * 255
+        img[1:5] = _FIELD_PLANES[:, t.field]  # water, road, forest, hill or urban
         x0, y0, x1, y1 = scenario.target
         img[5, y0 : y1 + 1, x0 : x1 + 1] = 255
         if not scenario.level.fog:

@@ -172,6 +172,20 @@ def path_slot(
 
 
 @numba.njit(cache=True)
+def path_cells(pred: np.ndarray, start: int, goal: int) -> np.ndarray:
+    """The cells from ``start`` along the next steps ``pred`` up to ``goal`` (or to where the steps end)."""
+    out = np.empty(pred.shape[0], dtype=np.int64)
+    k, count = start, 0
+    while k >= 0 and count < pred.shape[0]:
+        out[count] = k
+        count += 1
+        if k == goal:
+            break
+        k = pred[k]
+    return out[:count]
+
+
+@numba.njit(cache=True)
 def step_range(nbr: np.ndarray, w: np.ndarray) -> tuple[float, float]:
     """The cheapest and the dearest step of a neighbour table (``inf, 0`` when there is none)."""
     w_min = np.inf

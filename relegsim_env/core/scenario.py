@@ -15,7 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from relegsim_env.core.levels import LEVELS, Level
-from relegsim_env.core.terrain import FOREST, HILL, OPEN, URBAN, WATER, Terrain, generate_terrain
+from relegsim_env.core.terrain import FIELD_TYPES, FOREST, HILL, OPEN, URBAN, WATER, Terrain, generate_terrain
+
+_GIVES_COVER = np.isin(np.arange(len(FIELD_TYPES)), (FOREST, HILL, URBAN))  # where defenders prefer to stand
 
 SCENARIO_SETS = ("train", "validation", "operations")
 VALIDATION_SCENARIOS_PER_LEVEL = 32
@@ -121,7 +123,7 @@ def generate_scenario(level: Level, size: int, rng: np.random.Generator, terrain
     if not reach[gy, gx]:
         raise ValueError("the target area is not reachable from the start zone on this terrain")
     own_cells = _pick_cells(rng, start_box, reach, len(level.own))
-    cover = np.isin(terrain.field, (FOREST, HILL, URBAN))
+    cover = _GIVES_COVER[terrain.field]
     enemy_cells = _pick_cells(rng, target, reach, len(level.enemies), prefer=cover)
     reinforcement_cells = _pick_cells(rng, reinf_box, reach, len(level.reinforcements))
     if len(own_cells) < len(level.own) or len(enemy_cells) < len(level.enemies):

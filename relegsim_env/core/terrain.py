@@ -174,9 +174,6 @@ class Terrain:
             np.zeros(4 * VIEW_SLOTS, dtype=np.int64),
             np.zeros(1, dtype=np.int64),
         )
-        ys, xs = np.mgrid[0:n, 0:n]
-        self._grid_y = ys
-        self._grid_x = xs
 
     # ------------------------------------------------------------------ movement
     def distances_to(self, cell: int, near: int | None = None, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -197,7 +194,8 @@ class Terrain:
         """The passable cell closest (straight line) to ``(x, y)``."""
         if self.passable[y, x]:
             return x, y
-        d = (self._grid_x - x) ** 2 + (self._grid_y - y) ** 2
+        ys, xs = np.mgrid[0 : self.size, 0 : self.size]
+        d = (xs - x) ** 2 + (ys - y) ** 2
         d = np.where(self.passable, d, np.iinfo(np.int64).max)
         k = int(np.argmin(d))
         return k % self.size, k // self.size
@@ -257,12 +255,7 @@ def _carve_road(field: np.ndarray, elevation: np.ndarray, start: tuple[int, int]
     s, g = start[1] * n + start[0], goal[1] * n + goal[0]
     nbr, step_cost = kernels.movement_table(cost, False)
     _, pred, _ = kernels.shortest_paths(nbr, step_cost, *kernels.step_range(nbr, step_cost), g, s, 0.0)
-    k = s
-    while k >= 0:
-        field[k // n, k % n] = ROAD
-        if k == g:
-            break
-        k = int(pred[k])
+    field.flat[kernels.path_cells(pred, s, g)] = ROAD
 
 
 def generate_terrain(
