@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from relegsim_env.core import kernels
 from relegsim_env.core.levels import get_level
 from relegsim_env.core.scenario import generate_scenario
-from relegsim_env.core.terrain import MOVE_COST, Terrain
+from relegsim_env.core.terrain import MOVE_COST, PATH_SLOTS, VIEW_SLOTS, Terrain
 
 
 def reference_dijkstra(cost: np.ndarray, goal: int, diagonal: bool = True) -> np.ndarray:
@@ -86,6 +86,43 @@ def test_terrain_paths_do_not_depend_on_what_was_asked_before() -> None:
     full, full_pred = fresh.distances_to(goal)
     assert dist[far] == full[far] and pred[far] == full_pred[far]
     assert dist[near] == bounded[near] == full[near]
+
+
+def test_the_path_cache_holds_complete_values_through_evictions() -> None:
+    sc = generate_scenario(get_level(5), 64, np.random.default_rng(5))
+    t = sc.terrain
+    fresh = Terrain(t.field, t.elevation)
+    rng = np.random.default_rng(0)
+    passable = np.flatnonzero(t.passable)
+    goals = rng.choice(passable, size=PATH_SLOTS + 20, replace=False)  # more goals than slots: the cache empties
+    for k, goal in enumerate(goals):
+        near = int(rng.choice(passable))
+        s = kernels.path_slot(t._nbr, t._step_cost, t._step_range, t.paths, int(goal), near, 1.0)
+        dist, pred = t.paths[0][s], t.paths[1][s]
+        full, full_pred = fresh.distances_to(int(goal))
+        held = np.isfinite(dist)
+        assert held[near] == np.isfinite(full[near]), k
+        np.testing.assert_array_equal(dist[held], full[held])
+        np.testing.assert_array_equal(pred[held], full_pred[held])
+    assert t.paths[4][0] <= PATH_SLOTS
+
+
+def test_the_view_cache_ors_the_same_view_sheds_through_evictions() -> None:
+    sc = generate_scenario(get_level(8), 64, np.random.default_rng(8))
+    t = sc.terrain
+    rng = np.random.default_rng(1)
+    for _ in range(VIEW_SLOTS // 2 + 10):  # two observers per round: the store fills and is emptied
+        visible = np.zeros((64, 64), dtype=bool)
+        expected = np.zeros((64, 64), dtype=bool)
+        for x, y, r in zip(rng.integers(0, 64, 2), rng.integers(0, 64, 2), rng.choice([8, 12, 13, 19], 2), strict=True):
+            kernels.add_view(visible, t.views, t.los_block, t.elevation, int(x), int(y), int(r))
+            expected |= kernels.view_shed(t.los_block, t.elevation, int(x), int(y), int(r))
+        np.testing.assert_array_equal(visible, expected)
+    x, y = 30, 30  # a cached observer again: the same raster
+    visible = np.zeros((64, 64), dtype=bool)
+    for _ in range(2):
+        kernels.add_view(visible, t.views, t.los_block, t.elevation, x, y, 12)
+    np.testing.assert_array_equal(visible, kernels.view_shed(t.los_block, t.elevation, x, y, 12))
 
 
 @settings(max_examples=25, deadline=None)

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from relegsim_env.core import rules
 from relegsim_env.core.levels import LEVELS, get_level
 from relegsim_env.core.scenario import Scenario, generate_scenario
 from relegsim_env.core.sim import HIDDEN, OBSERVING, DropCommand, Simulation, UnitCommand
@@ -71,6 +72,23 @@ def test_generator_makes_the_promised_terrain() -> None:
     )
     assert (t.field == FOREST).mean() > 0.15 and (t.field == WATER).any()
     assert t.reachable_from(2, 2)[60, 60]  # the road bridges the river
+
+
+def test_units_are_views_of_the_simulation_tables() -> None:
+    sim = make_sim(own=[("platoon", (2, 16)), ("recon", (3, 16))], enemies=[("company", (20, 16))])
+    recon, enemy = sim.own[1], sim.enemies[0]
+    assert (recon.row, recon.index, enemy.row, enemy.index) == (1, 1, 2, 0)
+    assert recon.kind.name == "recon" and sim.kinds[1, rules.SENSOR] == recon.kind.sensor_range
+    recon.x, recon.y = 5, 7
+    enemy.strength = 10.0
+    recon.waypoint = (9, 9)
+    assert sim.ints[1, rules.X] == 5 and sim.ints[1, rules.Y] == 7 and recon.cell == (5, 7)
+    assert sim.floats[2, rules.STRENGTH] == 10.0 and enemy.strength == 10.0
+    assert recon.waypoint == (9, 9)
+    recon.waypoint = None
+    assert sim.ints[1, rules.WP_X] == -1 and recon.waypoint is None
+    run(sim, 3, [UnitCommand(1, "move", x=12, y=7)])
+    assert recon.cell == (int(sim.ints[1, rules.X]), int(sim.ints[1, rules.Y])) and recon.x > 5  # the step moved the row
 
 
 def test_forest_slows_and_roads_speed_up() -> None:

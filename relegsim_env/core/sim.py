@@ -185,12 +185,17 @@ class Simulation:
         self.floats = np.zeros((len(specs), rules.FLOAT_COLUMNS))
         self.kinds = np.zeros((len(specs), rules.KIND_COLUMNS))
         units = []
+        r = rules
         for g, (side, index, name, (x, y), arrived) in enumerate(specs):
             kind = UNIT_KINDS[name]
-            self.ints[g] = (x, y, x, y, side, arrived, arrived, NORMAL, HOLD, x, y, -1, -1, -100, -1, index)
-            self.floats[g] = (kind.strength, kind.ammunition, 0.0)
-            self.kinds[g] = (kind.speed, kind.weapon_range, kind.sensor_range, kind.firepower, kind.strength,
-                             kind.ammunition)  # fmt: skip
+            row = self.ints[g]
+            row[[r.X, r.Y, r.HOME_X, r.HOME_Y, r.ARG0, r.ARG1]] = x, y, x, y, x, y  # holding its cell
+            row[[r.SIDE, r.ALIVE, r.ARRIVED, r.INDEX]] = side, arrived, arrived, index
+            row[[r.POSTURE, r.ORDER, r.WP_X, r.WP_Y, r.LAST_HIT, r.EXPOSED]] = NORMAL, HOLD, -1, -1, -100, -1
+            self.floats[g, [r.STRENGTH, r.AMMO, r.MOVE_POINTS]] = kind.strength, kind.ammunition, 0.0
+            self.kinds[g, [r.SPEED, r.WEAPON, r.SENSOR, r.FIREPOWER, r.FULL_STRENGTH, r.FULL_AMMO]] = (
+                kind.speed, kind.weapon_range, kind.sensor_range, kind.firepower, kind.strength, kind.ammunition
+            )  # fmt: skip
             units.append(Unit(self.ints, self.floats, g, index, side, kind))
         self.own, self.enemies = units[: self.n_own], units[self.n_own :]
         self._own_rows = np.arange(self.n_own)
