@@ -70,12 +70,12 @@ def _pick_cells(
     """``count`` distinct cells inside ``box`` where ``ok``; cells where ``prefer`` holds come first."""
     x0, y0, x1, y1 = box
     ys, xs = np.nonzero(ok[y0 : y1 + 1, x0 : x1 + 1])
-    cells = [(int(x) + x0, int(y) + y0) for x, y in zip(xs, ys, strict=True)]
-    order = rng.permutation(len(cells))
-    cells = [cells[i] for i in order]
-    if prefer is not None:
-        cells.sort(key=lambda c: not prefer[c[1], c[0]])
-    return cells[:count]
+    order = rng.permutation(len(xs))  # a random order of the candidates ...
+    xs, ys = xs[order] + x0, ys[order] + y0
+    if prefer is not None:  # ... with the preferred ones first (a stable sort keeps the random order within each)
+        first = np.argsort(~prefer[ys, xs], kind="stable")
+        xs, ys = xs[first], ys[first]
+    return list(zip(xs[:count].tolist(), ys[:count].tolist(), strict=True))
 
 
 def _box(cx: int, cy: int, r: int, n: int) -> tuple[int, int, int, int]:

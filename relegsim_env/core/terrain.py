@@ -61,6 +61,7 @@ COVER = np.array([f.cover for f in FIELD_TYPES], dtype=np.float32)
 CONCEALMENT = np.array([f.concealment for f in FIELD_TYPES], dtype=np.float32)
 LOS_BLOCK = np.array([f.los_block for f in FIELD_TYPES], dtype=np.float32)
 COLORS = np.array([f.color for f in FIELD_TYPES], dtype=np.uint8)
+ROAD_BUILD_COST = np.where(np.isfinite(MOVE_COST), MOVE_COST, 12.0)  # what laying a road costs: water = a bridge
 
 
 @dataclass(frozen=True)
@@ -251,7 +252,7 @@ class Terrain:
 def _carve_road(field: np.ndarray, elevation: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> None:
     """Lay a road along the cheapest 4-connected route between two cells; water on the way becomes a bridge."""
     n = field.shape[0]
-    cost = np.where(field == WATER, 12.0, MOVE_COST[np.where(field == WATER, OPEN, field)]) + 2.0 * elevation
+    cost = ROAD_BUILD_COST[field] + 2.0 * elevation
     s, g = start[1] * n + start[0], goal[1] * n + goal[0]
     nbr, step_cost = kernels.movement_table(cost, False)
     _, pred, _ = kernels.shortest_paths(nbr, step_cost, *kernels.step_range(nbr, step_cost), g, s, 0.0)
