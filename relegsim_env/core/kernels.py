@@ -66,13 +66,32 @@ def shortest_paths(
     taken first in, first out, which makes ties deterministic. ``w_min`` / ``w_max``: the cheapest and dearest
     step of the table (:func:`step_range`).
     """
+    dist = np.empty(nbr.shape[0])
+    pred = np.empty(nbr.shape[0], dtype=np.int32)
+    bound = shortest_paths_into(nbr, w, w_min, w_max, goal, stop, extra, dist, pred)
+    return dist, pred, bound
+
+
+@numba.njit(cache=True)
+def shortest_paths_into(
+    nbr: np.ndarray,
+    w: np.ndarray,
+    w_min: float,
+    w_max: float,
+    goal: int,
+    stop: int,
+    extra: float,
+    dist: np.ndarray,
+    pred: np.ndarray,
+) -> float:
+    """:func:`shortest_paths` written into ``dist`` and ``pred`` (one row of the path cache); returns the bound."""
     n_cells, k_max = nbr.shape
-    dist = np.full(n_cells, np.inf)
-    pred = np.full(n_cells, -9999, dtype=np.int32)
+    dist[:] = np.inf
+    pred[:] = -9999
     done = np.zeros(n_cells, dtype=np.bool_)
     dist[goal] = 0.0
     if w_min == np.inf:  # no step anywhere: only the goal itself
-        return dist, pred, np.inf
+        return np.inf
     inv = 1.0 / (0.999 * w_min)
     n_buckets = 1
     while n_buckets < int(w_max * inv) + 2:  # pending costs span at most one step: a ring of buckets suffices
@@ -125,12 +144,12 @@ def shortest_paths(
             e = entry_next[e]  # (a step costs more than a bucket's width: nothing joins the bucket being taken)
         b += 1
     if pending == 0:
-        return dist, pred, np.inf
+        return np.inf
     for c in range(n_cells):
         if not done[c]:
             dist[c] = np.inf
             pred[c] = -9999
-    return dist, pred, b / inv
+    return b / inv
 
 
 @numba.njit(cache=True)
@@ -164,10 +183,7 @@ def path_slot(
         s = count[0]
         count[0] += 1
         slot_of[goal] = s
-    d, p, b = shortest_paths(nbr, w, w_range[0], w_range[1], goal, near, margin)
-    dist[s] = d
-    pred[s] = p
-    bound[s] = b
+    bound[s] = shortest_paths_into(nbr, w, w_range[0], w_range[1], goal, near, margin, dist[s], pred[s])
     return s
 
 
