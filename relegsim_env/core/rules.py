@@ -1,6 +1,6 @@
 """The rules of one simulation step, compiled: orders' goals, movement, the defender, detection, fire, resupply.
 
-:class:`relegsim_env.core.sim.Simulation` keeps every unit of both sides as one row of two tables (struct of
+:class:`relegsim_env.core.sim.Simulation` keeps every unit of both sides as one row of its tables (struct of
 arrays), and each phase of a step is one function here that runs over all rows at once, so a step costs a few
 compiled calls instead of Python work per unit and pair. Rows: the own units first (row ``i`` is ``own_entity
 i``), then the enemies (row ``n_own + j`` is ``enemy_entity j``).
@@ -12,8 +12,8 @@ i``), then the enemies (row ``n_own + j`` is ``enemy_entity j``).
 - ``kinds`` (float64), the unit kind's constants per row: :data:`SPEED` ... :data:`FULL_AMMO`.
 - ``tally`` (float64, 2): damage dealt to the defender and taken by the attacker, summed in hit order.
 
-Every function reads and writes only its arguments, in a fixed row order, so episodes stay deterministic; the
-Python reference of each rule is its docstring.
+Every function reads and writes only its arguments, in a fixed row order, so episodes stay deterministic; each
+docstring states its rule in words.
 """
 
 from __future__ import annotations
