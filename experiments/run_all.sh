@@ -17,6 +17,11 @@ $PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants b
   --out experiments/out/spatial_head_6d35bb7_baseline80k
 $PY -m sb3_iobc.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
   --checkpoint-every 5000 --out experiments/out/ablations_spatial_head
+# Round 2 again at commit c21a827, after the simulation was compiled (a few episodes differ from 6d35bb7's).
+$PY -m sb3_iobc.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc baseline --checkpoint-every 5000 \
+  --out experiments/out/spatial_head_c21a827
+$PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants baseline --checkpoint-every 5000 \
+  --out experiments/out/spatial_head_c21a827_baseline80k
 # The first round, made before the spatial head existed: the same policy without it.
 POOLED='{"spatial_head": false}'
 $PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --policy-kwargs "$POOLED" --out experiments/out/main
