@@ -3,11 +3,11 @@
     python experiments/bc_plateau.py --level 2 --steps 8000 [--guide rule_agents:MoveToCenterAgent] \
         [--hp '{"n_epochs": 10}'] [--no-spatial-head] --out experiments/out/bc_plateau
 
-Trains ``IOBCRecurrentPPO`` with the CPU hyperparameters of ``zoo_configs/iobc_ppo_lstm.yml`` (4 envs, n_steps 64,
-batch 128, 4 epochs, lr 1e-3) on ``ReLeGSim-Small-Level{N}-v0`` and records, after every update, the mean
-behavior-cloning loss (the guide sentence's negative log-likelihood, nats), the share of guided steps where the
-agent's own sentence equals the guide's, and the win rate of the last 20 episodes. Writes one JSON per run, and
-the model (for ``experiments/bc_diagnosis.py``, which splits the loss by sentence position).
+Trains ``IOBCRecurrentPPO`` with the hyperparameters that ``zoo_configs/iobc_ppo_lstm.yml`` gives
+``ReLeGSim-Small-Level{N}-v0`` (read from it: 4 envs, n_steps 64, batch 128, 4 epochs, lr 1e-3) and records, after
+every update, the mean behavior-cloning loss (the guide sentence's negative log-likelihood, nats), the share of
+guided steps where the agent's own sentence equals the guide's, and the win rate of the last 20 episodes. Writes
+one JSON per run, and the model (for ``experiments/bc_diagnosis.py``, which splits the loss by sentence position).
 """
 
 from __future__ import annotations
@@ -26,11 +26,17 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import relegsim_env  # noqa: F401  (registers the envs)
 from sb3_iobc import IOBCRecurrentPPO
+from sb3_iobc.zoo import default_config_file, load_config
 
-CPU_HP: dict[str, Any] = {
-    "n_steps": 64, "batch_size": 128, "n_epochs": 4, "learning_rate": 1e-3, "ent_coef": 0.01, "max_grad_norm": 0.5,
-    "policy_kwargs": {"lstm_hidden_size": 64, "net_arch": [64]},
-}  # fmt: skip
+# What this experiment sets itself: β (constant, --beta), no callbacks (no curriculum, no decay), the budget.
+OWN_SETTINGS = ("iobc_beta", "callback", "n_timesteps")
+
+
+def zoo_hyperparameters(level: int) -> dict[str, Any]:
+    """The zoo config's entry for ``ReLeGSim-Small-Level{level}-v0`` (``zoo_configs/iobc_ppo_lstm.yml``), less
+    :data:`OWN_SETTINGS`."""
+    hp = load_config(default_config_file("iobc_ppo_lstm"), f"ReLeGSim-Small-Level{level}-v0", "iobc_ppo_lstm")
+    return {k: v for k, v in hp.items() if k not in OWN_SETTINGS}
 
 
 class _Recorder(BaseCallback):
@@ -69,15 +75,17 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     overrides = json.loads(args.hp)
-    unknown = sorted(set(overrides) - set(CPU_HP))
+    hp = zoo_hyperparameters(args.level)
+    unknown = sorted(set(overrides) - set(hp))
     if unknown:
-        parser.error(f"--hp: unknown hyperparameter(s) {unknown}; known: {sorted(CPU_HP)}")
-    hp = {**CPU_HP, **overrides}
+        parser.error(f"--hp: unknown hyperparameter(s) {unknown}; known: {sorted(hp)}")
+    hp.update(overrides)
     if args.no_spatial_head:
         hp["policy_kwargs"] = {**hp["policy_kwargs"], "spatial_head": False}
     env_kwargs = {"guides": {args.level: args.guide}} if args.guide else None
-    env = make_vec_env(f"ReLeGSim-Small-Level{args.level}-v0", n_envs=4, seed=args.seed, env_kwargs=env_kwargs)
-    model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, iobc_beta=args.beta, seed=args.seed, verbose=0, **hp)
+    env_id = f"ReLeGSim-Small-Level{args.level}-v0"
+    env = make_vec_env(env_id, n_envs=int(hp.pop("n_envs")), seed=args.seed, env_kwargs=env_kwargs)
+    model = IOBCRecurrentPPO(hp.pop("policy"), env, iobc_beta=args.beta, seed=args.seed, verbose=0, **hp)
     recorder = _Recorder()
     started = time.perf_counter()
     model.learn(args.steps, callback=recorder)
