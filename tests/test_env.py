@@ -130,10 +130,20 @@ def test_same_seed_same_rollout_and_pickling(env_id: str) -> None:
     a, b = rollout(gym.make(env_id)), rollout(gym.make(env_id))
     assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
     env = gym.make(env_id)
-    env.reset(seed=1)
+    obs, _ = env.reset(seed=1)
     clone = pickle.loads(pickle.dumps(env))
-    action = env.action_space.sample()
-    assert np.array_equal(env.step(action)[0]["vector"], clone.step(action)[0]["vector"])
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # the clone plays on, and its units (views of its tables) follow its own state
+        action = env.unwrapped.language.sample(rng, obs["token_mask"])  # valid orders: units move and fight
+        original, copied = env.step(action), clone.step(action)
+        obs = original[0]
+        assert np.array_equal(obs["vector"], copied[0]["vector"])
+        assert np.array_equal(original[4].get("guide_action", -1), copied[4].get("guide_action", -1))
+        if original[2] or original[3]:
+            break
+        sim = clone.unwrapped.sim
+        assert [u.cell for u in sim.own] == [tuple(r) for r in sim.ints[: sim.n_own, :2].tolist()]
+        assert [u.strength for u in sim.own] == sim.floats[: sim.n_own, 0].tolist()
 
 
 @pytest.mark.parametrize("mode", ReLeGSimEnv.metadata["render_modes"])

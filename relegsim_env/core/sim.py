@@ -123,11 +123,21 @@ class Unit:
     ``enemy_entity``), ``row`` its row in the tables.
     """
 
-    __slots__ = ("_floats", "_ints", "index", "kind", "row", "side")
+    __slots__ = ("_floats", "_ints", "_tables", "index", "kind", "row", "side")
 
     def __init__(self, ints: np.ndarray, floats: np.ndarray, row: int, index: int, side: int, kind: UnitKind) -> None:
+        self._tables = (ints, floats)
         self._ints, self._floats = ints[row], floats[row]  # views of the unit's rows
         self.row, self.index, self.side, self.kind = row, index, side, kind
+
+    # Pickling and copying go through the whole tables, which the simulation holds too (so a copy shares one set of
+    # tables, as the original does); a row view pickled on its own would come back as a detached copy.
+    def __getstate__(self) -> tuple[tuple[np.ndarray, np.ndarray], int, int, int, UnitKind]:
+        return self._tables, self.row, self.index, self.side, self.kind
+
+    def __setstate__(self, state: tuple[tuple[np.ndarray, np.ndarray], int, int, int, UnitKind]) -> None:
+        (ints, floats), row, index, side, kind = state
+        self.__init__(ints, floats, row, index, side, kind)  # type: ignore[misc]
 
     x = _int_column(rules.X, "column")
     y = _int_column(rules.Y, "row")
