@@ -304,7 +304,9 @@ def add_view(
 
     ``views = (store, keys, slots, count)``: per slot a raster that is valid around its observer (the square of
     :func:`_view_box`), and an open-addressing table from ``(cell, radius)`` keys to slots (key -1: free), with the
-    slots in use in ``count``. A full store is emptied. Only the square around the observer is read and or-ed.
+    slots in use in ``count`` (the terrain gives the table 4 keys per slot, so probing ends). A full store is
+    emptied. Only the square around the observer is read and or-ed. ``radius`` must be below 256 (sensor ranges
+    are up to ~20 cells).
     """
     store, keys, slots, count = views
     n = los_block.shape[0]
