@@ -22,6 +22,8 @@ $PY -m sb3_iobc.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants i
   --out experiments/out/spatial_head_c21a827
 $PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants baseline --checkpoint-every 5000 \
   --out experiments/out/spatial_head_c21a827_baseline80k
+$PY -m sb3_iobc.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
+  --checkpoint-every 5000 --out experiments/out/ablations_spatial_head_05048dd
 # The first round, made before the spatial head existed: the same policy without it.
 POOLED='{"spatial_head": false}'
 $PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --policy-kwargs "$POOLED" --out experiments/out/main
