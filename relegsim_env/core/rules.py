@@ -216,8 +216,8 @@ def move(
 
     A unit gains its speed in movement points per step (saving at most ``2 * speed + 2``) and spends a cell's
     ``move_cost`` (x1.41 diagonally) to enter it, up to 4 cells a step. A cell taken by another unit is avoided by
-    stepping to the free neighbour nearest the goal if that costs at most ``SIDESTEP_SLACK`` more than staying;
-    otherwise the unit waits. Entering a cell mined by the other side costs ``2 * mine_damage`` and ends the move
+    stepping to the free neighbour nearest the goal if its path cost is less than ``SIDESTEP_SLACK`` above the
+    unit's own; otherwise the unit waits. Entering a cell mined by the other side costs ``2 * mine_damage`` and ends the move
     (an own unit then knows that mine). ``terrain = (los_block, elevation, move_cost, nbr, w, w_range)``.
     """
     los_block, elevation, move_cost = terrain[0], terrain[1], terrain[2]
