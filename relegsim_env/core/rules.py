@@ -109,20 +109,34 @@ def unit_rows(ints: np.ndarray, kinds: np.ndarray, rows: np.ndarray, concealment
 
 
 @numba.njit(cache=True)
+def contacts_between(
+    ints: np.ndarray,
+    kinds: np.ndarray,
+    rows_a: np.ndarray,
+    rows_b: np.ndarray,
+    sight: tuple[np.ndarray, np.ndarray, np.ndarray],
+    t: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Distances, sight and detections between the units ``rows_a`` and ``rows_b`` (:func:`kernels.contacts` on
+    :func:`unit_rows`): ``dist``, ``sees`` and ``a_finds`` ``(A, B)``, ``b_finds`` ``(B, A)``.
+    ``sight = (concealment, los_block, elevation)``."""
+    concealment, los_block, elevation = sight
+    na, nb = rows_a.shape[0], rows_b.shape[0]
+    if na == 0 or nb == 0:
+        none = np.zeros((na, nb), dtype=np.bool_)
+        return np.zeros((na, nb)), none, none.copy(), np.zeros((nb, na), dtype=np.bool_)
+    a = unit_rows(ints, kinds, rows_a, concealment, t)
+    b = unit_rows(ints, kinds, rows_b, concealment, t)
+    return pair_contacts(a, b, los_block, elevation)
+
+
+@numba.njit(cache=True)
 def contacts_of(
     ints: np.ndarray, kinds: np.ndarray, n_own: int, sight: tuple[np.ndarray, np.ndarray, np.ndarray], t: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Distances, sight and detections between all own units and all enemies (:func:`kernels.contacts` on
-    :func:`unit_rows`): ``dist``, ``sees`` and ``own_finds`` ``(own, enemy)``, ``enemy_finds`` ``(enemy, own)``.
-    ``sight = (concealment, los_block, elevation)``."""
-    concealment, los_block, elevation = sight
-    n_enemy = ints.shape[0] - n_own
-    if n_own == 0 or n_enemy == 0:
-        none = np.zeros((n_own, n_enemy), dtype=np.bool_)
-        return np.zeros((n_own, n_enemy)), none, none.copy(), np.zeros((n_enemy, n_own), dtype=np.bool_)
-    own = unit_rows(ints, kinds, np.arange(n_own), concealment, t)
-    enemies = unit_rows(ints, kinds, np.arange(n_own, ints.shape[0]), concealment, t)
-    return pair_contacts(own, enemies, los_block, elevation)
+    """:func:`contacts_between` all own units and all enemies: ``dist``, ``sees`` and ``own_finds`` ``(own,
+    enemy)``, ``enemy_finds`` ``(enemy, own)``."""
+    return contacts_between(ints, kinds, np.arange(n_own), np.arange(n_own, ints.shape[0]), sight, t)
 
 
 @numba.njit(cache=True)

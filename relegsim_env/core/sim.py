@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from relegsim_env.core import kernels, rules
+from relegsim_env.core import rules
 from relegsim_env.core.levels import MAX_ENEMY_UNITS, SUPPORT_KINDS, UNIT_KINDS, UnitKind
 from relegsim_env.core.rules import (
     ATTACK,
@@ -405,20 +405,11 @@ class Simulation:
         Detection: the target is in sight and within the observer's sensor range (x1.5 while observing),
         shortened by the concealment of the target's cell and to ``HIDE_DETECTION`` of it while the target hides;
         an own unit that scanned in the last ``EXPOSED_STEPS`` steps is detected within twice the sensor range
-        anyway; within 1.5 cells always. The pairwise loops run in :func:`kernels.contacts`, the tables come from
-        :func:`rules.unit_rows`; the step itself calls :func:`rules.contacts_of`.
+        anyway; within 1.5 cells always (:func:`rules.contacts_between`, which the step's phases call too).
         """
-        if rows_a is None and rows_b is None:
-            return rules.contacts_of(self.ints, self.kinds, self.n_own, self._sight, self.t)
         a = self._own_rows if rows_a is None else rows_a
         b = self._enemy_rows if rows_b is None else rows_b
-        t = self.terrain
-        return kernels.contacts(
-            rules.unit_rows(self.ints, self.kinds, a, t.concealment, self.t),
-            rules.unit_rows(self.ints, self.kinds, b, t.concealment, self.t),
-            t.los_block,
-            t.elevation,
-        )
+        return rules.contacts_between(self.ints, self.kinds, a, b, self._sight, self.t)
 
     def _live_reveals(self) -> np.ndarray:
         """Drop the reveals that ran out; the others as rows ``(x, y, radius)``."""
