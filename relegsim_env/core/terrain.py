@@ -167,7 +167,6 @@ class Terrain:
         )
         # What the compiled movement reads (relegsim_env.core.rules.move).
         self.movement = (self.los_block, self.elevation, self.move_cost, self._nbr, self._step_cost, self._step_range)
-        self._los_cache: dict[int, bool] = {}
         # The view-shed cache (kernels.add_view): rasters, an open-addressing table of (cell, radius) keys, slots used.
         self.views = (
             np.empty((VIEW_SLOTS, n, n), dtype=bool),
@@ -207,21 +206,11 @@ class Terrain:
 
     # ------------------------------------------------------------------ sight
     def line_of_sight(self, ax: int, ay: int, bx: int, by: int) -> bool:
-        """Whether an observer at ``a`` sees cell ``b`` (forest/urban in between and higher ground block). Cached.
+        """Whether an observer at ``a`` sees cell ``b`` (forest/urban in between and higher ground block).
 
-        The rule is :func:`relegsim_env.core.kernels.mutual_sight`; sight is symmetric, so one entry serves both
-        directions.
+        The rule is :func:`relegsim_env.core.kernels.mutual_sight`, the same from either end.
         """
-        n2 = self.size * self.size
-        a, b = ay * self.size + ax, by * self.size + bx
-        key = a * n2 + b if a <= b else b * n2 + a
-        hit = self._los_cache.get(key)
-        if hit is None:  # traced from the lower cell, so the cached answer does not depend on who asked first
-            hit = bool(kernels.mutual_sight(self.los_block, self.elevation, ax, ay, bx, by))
-            if len(self._los_cache) > 200_000:
-                self._los_cache.clear()
-            self._los_cache[key] = hit
-        return hit
+        return bool(kernels.mutual_sight(self.los_block, self.elevation, ax, ay, bx, by))
 
     def view(self, x: int, y: int, radius: int) -> np.ndarray:
         """Boolean raster of the cells seen from ``(x, y)`` within ``radius`` (the simulation or-s cached ones in
