@@ -3,27 +3,27 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-# The policy as it is now (with its spatial coordinate head): IOBC vs the unguided baseline.
-$PY -m sb3_iobc.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc baseline --checkpoint-every 5000 \
-  --out experiments/out/spatial_head
-# The baseline again, with twice the budget: when does it reach the levels IOBC reaches within 40 k steps?
-$PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants baseline --checkpoint-every 5000 \
-  --out experiments/out/spatial_head_baseline80k
-# Round 2 again at commit 6d35bb7 (exact decoder speed-ups; sampling draws a different random stream), and the
-# decay-length and beta ablations (Fig. 5, 6) with the spatial head.
-$PY -m sb3_iobc.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc baseline --checkpoint-every 5000 \
-  --out experiments/out/spatial_head_6d35bb7
-$PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants baseline --checkpoint-every 5000 \
-  --out experiments/out/spatial_head_6d35bb7_baseline80k
-$PY -m sb3_iobc.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
-  --checkpoint-every 5000 --out experiments/out/ablations_spatial_head
-# Round 2 again at commit c21a827, after the simulation was compiled (a few episodes differ from 6d35bb7's).
-$PY -m sb3_iobc.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc baseline --checkpoint-every 5000 \
-  --out experiments/out/spatial_head_c21a827
-$PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants baseline --checkpoint-every 5000 \
-  --out experiments/out/spatial_head_c21a827_baseline80k
-$PY -m sb3_iobc.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
-  --checkpoint-every 5000 --out experiments/out/ablations_spatial_head_05048dd
+# Round 2, the policy with its spatial coordinate head: IOBC vs the unguided baseline at 40 k steps, and the baseline
+# again with twice the budget (when does it reach the levels IOBC reaches within 40 k steps?). $1: folder suffix.
+round2() {
+  $PY -m sb3_iobc.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc baseline --checkpoint-every 5000 \
+    --out "experiments/out/spatial_head$1"
+  $PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants baseline --checkpoint-every 5000 \
+    --out "experiments/out/spatial_head${1}_baseline80k"
+}
+# The decay-length and beta ablations (Fig. 5, 6) with the spatial head. $1: folder suffix.
+ablations() {
+  $PY -m sb3_iobc.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
+    --checkpoint-every 5000 --out "experiments/out/ablations_spatial_head$1"
+}
+# Each folder holds the runs made at the commit in its name (no name: before 6d35bb7). Later commits play different
+# episodes or draw a different random stream, so a folder is reproduced by running this at its commit; at any other
+# commit the same commands give new figures.
+round2 ""          # the first round-2 runs
+round2 _6d35bb7    # exact decoder speed-ups; sampling draws a different random stream
+ablations ""       # at 6d35bb7
+round2 _c21a827    # after the simulation was compiled (a few episodes differ from 6d35bb7's)
+ablations _05048dd
 # The first round, made before the spatial head existed: the same policy without it.
 POOLED='{"spatial_head": false}'
 $PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --policy-kwargs "$POOLED" --out experiments/out/main
