@@ -26,7 +26,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import relegsim_env  # noqa: F401  (registers the envs)
 from sb3_iobc import IOBCRecurrentPPO
-from sb3_iobc.zoo import default_config_file, load_config
+from sb3_iobc.app.zoo import default_config_file, load_config
 
 # What this experiment sets itself: β (constant, --beta), no callbacks (no curriculum, no decay), the budget.
 OWN_SETTINGS = ("iobc_beta", "callback", "n_timesteps")

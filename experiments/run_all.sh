@@ -6,14 +6,14 @@ PY=${PY:-.venv/bin/python}
 # Round 2, the policy with its spatial coordinate head: IOBC vs the unguided baseline at 40 k steps, and the baseline
 # again with twice the budget (when does it reach the levels IOBC reaches within 40 k steps?). $1: folder suffix.
 round2() {
-  $PY -m sb3_iobc.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc baseline --checkpoint-every 5000 \
+  $PY -m sb3_iobc.app.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc baseline --checkpoint-every 5000 \
     --out "experiments/out/spatial_head$1"
-  $PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants baseline --checkpoint-every 5000 \
+  $PY -m sb3_iobc.app.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants baseline --checkpoint-every 5000 \
     --out "experiments/out/spatial_head${1}_baseline80k"
 }
 # The decay-length and beta ablations (Fig. 5, 6) with the spatial head. $1: folder suffix.
 ablations() {
-  $PY -m sb3_iobc.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
+  $PY -m sb3_iobc.app.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
     --checkpoint-every 5000 --out "experiments/out/ablations_spatial_head$1"
 }
 # Each folder holds the runs made at the commit in its name (no name: before 6d35bb7). Later commits play different
@@ -26,12 +26,12 @@ round2 _c21a827    # after the simulation was compiled (a few episodes differ fr
 ablations _05048dd
 # The first round, made before the spatial head existed: the same policy without it.
 POOLED='{"spatial_head": false}'
-$PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --policy-kwargs "$POOLED" --out experiments/out/main
-$PY -m sb3_iobc.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
+$PY -m sb3_iobc.app.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --policy-kwargs "$POOLED" --out experiments/out/main
+$PY -m sb3_iobc.app.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
   --policy-kwargs "$POOLED" --out experiments/out/ablations
-$PY -m sb3_iobc.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc_repeating --policy-kwargs "$POOLED" \
+$PY -m sb3_iobc.app.compare --timesteps 40000 --seeds 0 1 2 --workers 2 --variants iobc_repeating --policy-kwargs "$POOLED" \
   --out experiments/out/repeating
-$PY -m sb3_iobc.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants beta_small beta_half --policy-kwargs "$POOLED" \
+$PY -m sb3_iobc.app.compare --timesteps 80000 --seeds 0 1 2 --workers 2 --variants beta_small beta_half --policy-kwargs "$POOLED" \
   --out experiments/out/small_beta
 # Cloning speed on one fixed level (constant β), without and with the spatial coordinate head, and the loss split by
 # sentence position.

@@ -278,6 +278,7 @@ class ReLeGSimEnv(gym.Env):
                 "token_mask": spaces.Box(0, 1, (self.language.num_mask_rows, V), dtype=np.uint8),
             }
         )
+        self.num_levels = NUM_LEVELS  # sb3_iobc.protocols.CurriculumEnv
         self.level_probs = np.zeros(NUM_LEVELS)
         if level_distribution is not None:
             self.set_level_distribution(level_distribution)

@@ -11,10 +11,10 @@ import yaml
 
 from sb3_iobc import IOBCRecurrentPPO
 from sb3_iobc.callbacks import beta_at
-from sb3_iobc.cli import main as cli
-from sb3_iobc.enjoy import main as enjoy
-from sb3_iobc.train import main as zoo_train
-from sb3_iobc.zoo import CONFIG_DIR, ConfigError, load_config, load_saved_yaml
+from sb3_iobc.app.cli import main as cli
+from sb3_iobc.app.enjoy import main as enjoy
+from sb3_iobc.app.train import main as zoo_train
+from sb3_iobc.app.zoo import CONFIG_DIR, ConfigError, load_config, load_saved_yaml
 
 ENTRIES = [
     (algo, env_id)
@@ -140,7 +140,7 @@ def test_compare_smoke_produces_table_and_plots(tmp_path: Path) -> None:
 
 
 def test_compare_policy_kwargs_reach_the_policy() -> None:
-    from sb3_iobc.compare import RunSpec, build
+    from sb3_iobc.app.compare import RunSpec, build
 
     spec = RunSpec("iobc", 0, 256, "ReLeGSim-Small-v0", "unused", policy_kwargs={"spatial_head": False})
     model, _callbacks, _curriculum = build(spec)

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_iobc.zoo import ALGO_NAMES, default_config_file, load_config, resolve_name
+from sb3_iobc.app.zoo import ALGO_NAMES, default_config_file, load_config, resolve_name
 
 
 @dataclass(frozen=True)

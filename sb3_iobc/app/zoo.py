@@ -28,7 +28,7 @@ from sb3_contrib import RecurrentPPO
 from sb3_iobc.iobc_ppo import IOBCRecurrentPPO
 
 ALGO_NAMES: dict[str, type] = {"iobc_ppo_lstm": IOBCRecurrentPPO, "ppo_lstm": RecurrentPPO}
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "zoo_configs"
+CONFIG_DIR = Path(__file__).resolve().parent / "zoo_configs"  # shipped in the wheel (package data)
 
 ALLOWED_NAMES: frozenset[str] = frozenset(
     {

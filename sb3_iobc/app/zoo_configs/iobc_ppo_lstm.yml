@@ -1,6 +1,6 @@
 # IOBC (sb3_iobc.IOBCRecurrentPPO), rl-zoo format: one entry per env id.
 # The unguided baseline with the same policy and hyperparameters is ppo_lstm.yml.
-# Plain data only: class references are dotted names from sb3_iobc.zoo.ALLOWED_NAMES, never code to eval.
+# Plain data only: class references are dotted names from sb3_iobc.app.zoo.ALLOWED_NAMES, never code to eval.
 
 # CPU-sized defaults: learn on 2 cores in minutes. The curriculum starts with 1 unlocked level (the paper: 3),
 # so promotions show within a short run.

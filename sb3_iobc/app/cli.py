@@ -50,7 +50,7 @@ def load_model(path: str) -> Any:
 
 
 def cmd_train(args: argparse.Namespace, extra: list[str]) -> int:
-    from sb3_iobc.train import main as zoo_train
+    from sb3_iobc.app.train import main as zoo_train
 
     argv = [
         "--algo",
@@ -150,7 +150,7 @@ def cmd_watch(args: argparse.Namespace, extra: list[str]) -> int:
 
 
 def cmd_compare(args: argparse.Namespace, extra: list[str]) -> int:
-    from sb3_iobc.compare import main as compare_main
+    from sb3_iobc.app.compare import main as compare_main
 
     return compare_main(extra)
 
@@ -209,7 +209,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sb3-iobc {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:
-        from sb3_iobc.zoo import ConfigError
+        from sb3_iobc.app.zoo import ConfigError
 
         if isinstance(exc, ConfigError):
             print(f"sb3-iobc {args.command}: error: {exc}", file=sys.stderr)
