@@ -2,41 +2,55 @@
 
     sb3-iobc train                      # the CPU-sized IOBC run on ReLeGSim-Small-v0, progress bar, TensorBoard in runs/
     sb3-iobc evaluate logs/iobc_ppo_lstm/ReLeGSim-Small-v0_1/ReLeGSim-Small-v0.zip --levels 1 2 3
+    sb3-iobc evaluate cartpole.zip --env CartPole-v1 --stochastic
     sb3-iobc watch --guide flank --level 3 --out flank.gif
     sb3-iobc compare --timesteps 40000 --seeds 0 1 2
 
+``evaluate`` and ``watch`` work on any registered env id (``--env-package mypkg`` imports a package that registers
+more, like rl-zoo's ``--gym-packages``). Levels (``--levels``, ``--level``) need a curriculum env
+(:class:`sb3_iobc.protocols.CurriculumEnv`); frames come from the env's own ``render()``.
+
 Exit codes: 0 success, 2 bad arguments or configuration (the message names the argument, file or key).
-This module is an entry point: it is the one place (with train/enjoy/compare) that imports the env and guides.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from sb3_iobc.common.acting import RecurrentActor
+import numpy as np
+
+from sb3_iobc.app.zoo import ConfigError, trust_modules
+
+VIDEO_FORMATS = (".gif", ".mp4")
 
 
 class UsageError(Exception):
     """A bad argument or file, reported in one line with exit code 2."""
 
 
-def _levels(values: Sequence[str]) -> list[int]:
-    from relegsim_env.core.levels import NUM_LEVELS, get_level
+# ---------------------------------------------------------------------------------------------- envs and models
+def make_env(env_id: str, env_kwargs: dict[str, Any], render_mode: str | None = None) -> Any:
+    """``gym.make`` with a clear error for an unknown id or arguments the env refuses."""
+    import gymnasium as gym
 
-    if list(values) == ["all"]:
-        return list(range(1, NUM_LEVELS + 1))
+    if env_id not in gym.registry:
+        raise UsageError(f"--env: {env_id!r} is not a registered env id (import its package with --env-package PKG)")
+    kwargs = dict(env_kwargs)
+    if render_mode is not None:
+        kwargs["render_mode"] = render_mode
     try:
-        return [get_level(int(v)).index for v in values]
-    except ValueError as exc:
-        raise UsageError(f"--levels: {exc}") from exc
+        return gym.make(env_id, **kwargs)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"--env {env_id} --env-kwargs {json.dumps(env_kwargs)}: {exc}") from exc
 
 
-def load_model(path: str) -> Any:
+def load_model(path: str, env: Any = None) -> Any:
     """Load an IOBCRecurrentPPO or RecurrentPPO checkpoint; a clear error for a missing or corrupt file."""
     from sb3_iobc import IOBCRecurrentPPO
 
@@ -45,26 +59,101 @@ def load_model(path: str) -> Any:
         raise UsageError(f"model file {path!r} does not exist")
     try:
         return IOBCRecurrentPPO.load(p, device="cpu")
-    except (zipfile.BadZipFile, KeyError, ValueError, EOFError, RuntimeError) as exc:
+    except (zipfile.BadZipFile, KeyError, ValueError, EOFError, RuntimeError, TypeError) as exc:
         raise UsageError(f"model file {path!r} is not a readable SB3 checkpoint ({type(exc).__name__}: {exc})") from exc
 
 
+def same_space(a: Any, b: Any) -> bool:
+    """Spaces that hold the same values: same kind, shape and dtype, same ``n`` / ``nvec``, Dict keys alike."""
+    from gymnasium import spaces
+
+    if isinstance(a, spaces.Dict) or isinstance(b, spaces.Dict):
+        return (
+            isinstance(a, spaces.Dict)
+            and isinstance(b, spaces.Dict)
+            and list(a.spaces) == list(b.spaces)
+            and all(same_space(a[k], b[k]) for k in a.spaces)
+        )
+    kinds = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
+    kind = next((k for k in kinds if isinstance(a, k)), type(a))
+    if not isinstance(b, kind) or a.shape != b.shape or a.dtype != b.dtype:
+        return False
+    if isinstance(a, spaces.Discrete):
+        return int(a.n) == int(b.n) and int(a.start) == int(b.start)
+    if isinstance(a, spaces.MultiDiscrete):
+        return bool(np.array_equal(a.nvec, b.nvec))
+    return True
+
+
+def check_spaces(model: Any, env: Any, env_id: str) -> None:
+    """The model must have been trained on observations and actions like the env's."""
+    for name in ("observation_space", "action_space"):
+        mine, theirs = getattr(model, name), getattr(env, name)
+        if not same_space(mine, theirs):
+            raise UsageError(f"the model's {name} {mine} does not match {env_id}'s {theirs} (pass --env / --env-kwargs)")
+
+
+def curriculum_levels(env: Any, asked: Sequence[str] | None, option: str) -> list[int | None]:
+    """The levels to play: ``[None]`` (the env's own choice) unless ``asked``; levels need a curriculum env."""
+    from sb3_iobc.protocols import CurriculumEnv
+
+    base = env.unwrapped
+    if not asked:
+        return [None]
+    if not isinstance(base, CurriculumEnv):
+        raise UsageError(f"{option}: {type(base).__name__} has no levels (it is not a sb3_iobc.protocols.CurriculumEnv)")
+    n = int(base.num_levels)
+    if list(asked) == ["all"]:
+        return list(range(1, n + 1))
+    levels = []
+    for value in asked:
+        try:
+            level = int(value)
+        except ValueError:
+            raise UsageError(f"{option}: {value!r} is not a level number") from None
+        if not 1 <= level <= n:
+            raise UsageError(f"{option}: level {level} out of range 1..{n}")
+        levels.append(level)
+    return levels
+
+
+def set_level(env: Any, level: int | None) -> None:
+    """Make every following reset play ``level`` (a one-hot level distribution)."""
+    if level is not None:
+        probs = np.zeros(int(env.unwrapped.num_levels))
+        probs[level - 1] = 1.0
+        env.unwrapped.set_level_distribution(probs)
+
+
+def _env_kwargs(text: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"--env-kwargs is not JSON: {exc}") from exc
+    if not isinstance(value, dict):
+        raise UsageError(f"--env-kwargs must be a JSON object, got {text!r}")
+    return value
+
+
+def _setup(args: argparse.Namespace) -> None:
+    from sb3_iobc.app.envs import import_env_packages
+
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    trust_modules(*args.trust_module)
+    import_env_packages(args.env_package)
+
+
+# ---------------------------------------------------------------------------------------------- commands
 def cmd_train(args: argparse.Namespace, extra: list[str]) -> int:
     from sb3_iobc.app.train import main as zoo_train
 
-    argv = [
-        "--algo",
-        args.algo,
-        "--env",
-        args.env,
-        "-tb",
-        args.tensorboard_log,
-        "-f",
-        args.log_folder,
-        "--seed",
-        str(args.seed),
-    ]
-    argv += ["--eval-freq", str(args.eval_freq)]
+    if args.timesteps is not None and args.timesteps < 1:
+        raise UsageError(f"--timesteps must be at least 1, got {args.timesteps} (leave it out for the config's budget)")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    argv = ["--algo", args.algo, "--env", args.env, "-tb", args.tensorboard_log, "-f", args.log_folder]
+    argv += ["--seed", str(args.seed), "--eval-freq", str(args.eval_freq)]
     if args.timesteps:
         argv += ["-n", str(args.timesteps)]
     if args.conf_file:
@@ -75,77 +164,171 @@ def cmd_train(args: argparse.Namespace, extra: list[str]) -> int:
         argv += ["-i", args.resume]
     if not args.no_progress:
         argv.append("-P")
+    for package in args.env_package:
+        argv += ["--env-package", package]
+    for module in args.trust_module:
+        argv += ["--trust-module", module]
     return zoo_train([*argv, *extra])
 
 
-def evaluate_model(model: Any, levels: Sequence[int], episodes: int, scenario_set: str, seed: int = 0) -> dict[int, float]:
-    """Win rate of a model per level (deterministic actions, LSTM state carried through each episode)."""
-    from relegsim_env.env import ReLeGSimEnv
+def evaluate_model(
+    model: Any,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    levels: Sequence[int | None],
+    episodes: int,
+    deterministic: bool = True,
+    seed: int = 0,
+) -> list[dict[str, Any]]:
+    """Play ``episodes`` episodes per level with SB3's ``evaluate_policy`` (LSTM state carried through each episode).
 
-    size = int(model.observation_space["image"].shape[-1])
-    rates = {}
+    :return: one row per level: ``level``, ``episodes``, ``win_rate`` (None where the env reports no ``is_success``),
+        ``mean_return``, ``std_return``, ``mean_length``
+    """
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    rows = []
     for level in levels:
-        env = ReLeGSimEnv(level=level, map_size=size, scenario_set=scenario_set, guided_levels=())
-        wins = 0
-        actor = RecurrentActor(model)
-        for ep in range(episodes):
-            obs, _ = env.reset(seed=seed + ep)
-            actor.reset()
-            done = False
-            info: dict[str, Any] = {}
-            while not done:
-                obs, _, term, trunc, info = env.step(actor(obs))
-                done = term or trunc
-            wins += bool(info.get("is_success"))
-        rates[level] = wins / episodes
-    return rates
+        env = Monitor(make_env(env_id, env_kwargs))
+        set_level(env, level)
+        vec_env = DummyVecEnv([lambda env=env: env])
+        vec_env.seed(seed)
+        outcomes: list[bool] = []
+
+        def count(local: dict[str, Any], _: dict[str, Any], outcomes: list[bool] = outcomes) -> None:
+            if local["done"] and "is_success" in local["info"]:
+                outcomes.append(bool(local["info"]["is_success"]))
+
+        returns, lengths = evaluate_policy(
+            model, vec_env, n_eval_episodes=episodes, deterministic=deterministic, return_episode_rewards=True, callback=count
+        )
+        vec_env.close()
+        rows.append(
+            {
+                "level": level,
+                "episodes": len(returns),
+                "win_rate": float(np.mean(outcomes)) if outcomes else None,
+                "mean_return": float(np.mean(returns)),
+                "std_return": float(np.std(returns)),
+                "mean_length": float(np.mean(lengths)),
+            }
+        )
+    return rows
 
 
 def cmd_evaluate(args: argparse.Namespace, extra: list[str]) -> int:
-    model = load_model(args.model)
-    levels = _levels(args.levels)
-    print(f"{'level':>5} {'win rate':>9}  ({args.episodes} episodes each, {args.scenario_set} scenarios)")
-    for level, rate in evaluate_model(model, levels, args.episodes, args.scenario_set, args.seed).items():
-        print(f"{level:>5} {rate:>9.1%}")
+    _setup(args)
+    env_kwargs = _env_kwargs(args.env_kwargs)
+    probe = make_env(args.env, env_kwargs)
+    levels = curriculum_levels(probe, args.levels, "--levels")
+    model = load_model(args.model, probe)
+    check_spaces(model, probe, args.env)
+    probe.close()
+    mode = "stochastic" if args.stochastic else "deterministic"
+    rows = evaluate_model(model, args.env, env_kwargs, levels, args.episodes, not args.stochastic, args.seed)
+    print(f"{args.env}, {args.episodes} episodes per row, {mode} actions")
+    print(f"{'level':>5} {'win rate':>9} {'return':>16} {'length':>8}")
+    for row in rows:
+        win = "-" if row["win_rate"] is None else f"{row['win_rate']:.1%}"
+        level = "-" if row["level"] is None else row["level"]
+        ret = f"{row['mean_return']:.2f} ± {row['std_return']:.2f}"
+        print(f"{level:>5} {win:>9} {ret:>16} {row['mean_length']:>8.1f}")
     return 0
 
 
-def cmd_watch(args: argparse.Namespace, extra: list[str]) -> int:
-    from relegsim_env.env import ReLeGSimEnv
+def check_video_output(out: str, fps: int) -> Path:
+    """``--out`` and ``--fps`` checked before an episode is played."""
+    path = Path(out)
+    if path.suffix.lower() not in VIDEO_FORMATS:
+        raise UsageError(f"--out: {out!r} must end in one of {', '.join(VIDEO_FORMATS)}")
+    if not path.parent.is_dir():
+        raise UsageError(f"--out: folder {str(path.parent)!r} does not exist")
+    if fps < 1:
+        raise UsageError(f"--fps must be at least 1, got {fps}")
+    try:
+        import imageio.v2  # noqa: F401
+
+        if path.suffix.lower() == ".mp4":
+            import imageio_ffmpeg  # noqa: F401
+    except ImportError as exc:
+        raise UsageError(f"writing {path.suffix} needs imageio and imageio-ffmpeg: pip install 'sb3-iobc[video]'") from exc
+    return path
+
+
+def write_video(path: Path, frames: list[np.ndarray], fps: int) -> None:
+    """GIF (pillow) or MP4 (ffmpeg, through imageio-ffmpeg's own binary)."""
+    import imageio.v2 as imageio
+
+    if path.suffix.lower() == ".gif":
+        imageio.mimwrite(path, frames, duration=1000.0 / fps, loop=0)
+    else:
+        imageio.mimwrite(path, frames, fps=fps, codec="libx264", macro_block_size=1)
+
+
+def _guide_actor(name: str, env: Any, seed: int) -> Any:
+    """A ReLeGSim rule agent that acts on the env's simulation (application code: it may import rule_agents)."""
     from rule_agents.evaluate import AGENTS
 
+    base = env.unwrapped
+    if not hasattr(base, "sim") or not hasattr(base, "language"):
+        raise UsageError(f"--guide {name}: the rule agents play ReLeGSim envs only, not {type(base).__name__}")
+    guide = AGENTS[name](base.language, seed)
+
+    def act(obs: Any, episode_start: bool) -> Any:
+        if episode_start:
+            guide.reset(base.sim)
+        return guide.act(base.sim)
+
+    return act
+
+
+def _model_actor(model: Any, deterministic: bool) -> Any:
+    from sb3_iobc.common.acting import RecurrentActor
+
+    actor = RecurrentActor(model, deterministic)
+
+    def act(obs: Any, episode_start: bool) -> Any:
+        if episode_start:
+            actor.reset()
+        return actor(obs)
+
+    return act
+
+
+def cmd_watch(args: argparse.Namespace, extra: list[str]) -> int:
     if (args.model is None) == (args.guide is None):
         raise UsageError("give exactly one of MODEL or --guide")
-    level = _levels([str(args.level)])[0]
-    model = load_model(args.model) if args.model else None
-    size = int(model.observation_space["image"].shape[-1]) if model else args.map_size
-    env = ReLeGSimEnv(level=level, map_size=size, guided_levels=(), render_mode="rgb_array")
-    obs, _ = env.reset(seed=args.seed)
-    guide = AGENTS[args.guide](env.language, args.seed) if args.guide else None
-    if guide is not None:
-        assert env.sim is not None
-        guide.reset(env.sim)
-    actor = RecurrentActor(model) if model is not None else None
-    frames, done, steps = [env.render_frame()], False, 0
-    info: dict[str, Any] = {}
+    out = check_video_output(args.out, args.fps)
+    if args.max_steps < 1:
+        raise UsageError(f"--max-steps must be at least 1, got {args.max_steps}")
+    _setup(args)
+    env_kwargs = _env_kwargs(args.env_kwargs)
+    if args.map_size is not None:
+        env_kwargs.setdefault("map_size", args.map_size)
+    env = make_env(args.env, env_kwargs, render_mode="rgb_array")
+    (level,) = curriculum_levels(env, None if args.level is None else [str(args.level)], "--level")
+    set_level(env, level)
+    if args.model is not None:
+        model = load_model(args.model, env)
+        check_spaces(model, env, args.env)
+        act = _model_actor(model, not args.stochastic)
+    else:
+        act = _guide_actor(args.guide, env, args.seed)
+    obs, info = env.reset(seed=args.seed)
+    frames, done, steps, total = [env.render()], False, 0, 0.0
     while not done and steps < args.max_steps:
-        if actor is not None:
-            action = actor(obs)
-        else:
-            assert guide is not None and env.sim is not None
-            action = guide.act(env.sim)
-        obs, _, term, trunc, info = env.step(action)
+        obs, reward, term, trunc, info = env.step(act(obs, steps == 0))
         done = term or trunc
         steps += 1
-        frames.append(env.render_frame())
-    try:
-        from PIL import Image
-    except ImportError as exc:  # pragma: no cover - pillow comes with matplotlib
-        raise UsageError("writing a GIF needs pillow: pip install 'sb3-iobc[plots]'") from exc
-    images = [Image.fromarray(f) for f in frames]
-    images[0].save(args.out, save_all=True, append_images=images[1:], duration=int(1000 / args.fps), loop=0)
-    outcome = "won" if info.get("is_success") else "lost" if done else "not finished"
-    print(f"level {level}: {outcome} after {steps} steps; {len(frames)} frames written to {args.out}")
+        total += float(reward)
+        frames.append(env.render())
+    env.close()
+    write_video(out, frames, args.fps)
+    outcome = ("won" if info["is_success"] else "lost") if done and "is_success" in info else "ended" if done else "cut off"
+    where = f"level {level}" if level is not None else args.env
+    print(f"{where}: {outcome} after {steps} steps, return {total:.2f}; {len(frames)} frames written to {out}")
     return 0
 
 
@@ -155,6 +338,15 @@ def cmd_compare(args: argparse.Namespace, extra: list[str]) -> int:
     return compare_main(extra)
 
 
+def _env_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--env", default="ReLeGSim-Small-v0", help="a registered env id")
+    p.add_argument("--env-kwargs", default="{}", metavar="JSON", help="arguments of the env, e.g. '{\"map_size\": 32}'")
+    p.add_argument("--env-package", action="append", default=[], help="import this package first (registers its envs)")
+    p.add_argument("--trust-module", action="append", default=[], help="let configs name classes of this module")
+    p.add_argument("--stochastic", action="store_true", help="sample actions instead of playing greedily")
+    p.add_argument("--seed", type=int, default=0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-iobc", description="Curriculum Interleaved Online Behavior Cloning for SB3")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -162,33 +354,34 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train through rl-zoo (extra arguments go to rl_zoo3.train)")
     p.add_argument("--algo", default="iobc_ppo_lstm", choices=["iobc_ppo_lstm", "ppo_lstm"])
     p.add_argument("--env", default="ReLeGSim-Small-v0", help="env id with an entry in the config")
-    p.add_argument("--timesteps", type=int, default=0, help="override the config's n_timesteps")
+    p.add_argument("--timesteps", type=int, default=None, help="override the config's n_timesteps (at least 1)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--conf-file", default=None, help="zoo YAML (default: zoo_configs/<algo>.yml)")
+    p.add_argument("--conf-file", default=None, help="zoo YAML (default: the package's zoo_configs/<algo>.yml)")
     p.add_argument("--log-folder", default="logs", help="models and zoo logs")
     p.add_argument("--tensorboard-log", default="runs", help="TensorBoard folder")
     p.add_argument("--eval-freq", type=int, default=-1, help="rl-zoo evaluation every N steps (-1: off)")
     p.add_argument("--resume", default=None, help="a saved .zip to continue (steps, β and level continue)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--env-package", action="append", default=[], help="import this package first (registers its envs)")
+    p.add_argument("--trust-module", action="append", default=[], help="let configs name classes of this module")
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("evaluate", help="a saved model's win rate per level")
+    p = sub.add_parser("evaluate", help="a saved model's win rate / return, per level where the env has levels")
     p.add_argument("model", help="path to a saved .zip")
-    p.add_argument("--levels", nargs="+", default=["all"], help="levels 1..12 or 'all'")
+    p.add_argument("--levels", nargs="+", default=None, help="levels to play one by one, or 'all' (curriculum envs)")
     p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--scenario-set", default="validation", choices=["train", "validation", "operations"])
-    p.add_argument("--seed", type=int, default=0)
+    _env_arguments(p)
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("watch", help="one episode of a saved model or a guide, as a GIF")
+    p = sub.add_parser("watch", help="one episode of a saved model or a ReLeGSim guide, as a GIF or MP4")
     p.add_argument("model", nargs="?", default=None, help="path to a saved .zip")
-    p.add_argument("--guide", choices=["move", "flank", "random"], default=None, help="watch a guide instead")
-    p.add_argument("--level", type=int, default=3)
-    p.add_argument("--map-size", type=int, default=32, help="map size for guides (a model brings its own)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--guide", choices=["move", "flank", "random"], default=None, help="watch a ReLeGSim guide instead")
+    p.add_argument("--level", type=int, default=None, help="the level to play (curriculum envs)")
+    p.add_argument("--map-size", type=int, default=None, help="shorthand for --env-kwargs '{\"map_size\": N}'")
     p.add_argument("--max-steps", type=int, default=500)
     p.add_argument("--fps", type=int, default=8)
-    p.add_argument("--out", default="episode.gif")
+    p.add_argument("--out", default="episode.gif", help="a .gif or .mp4 file")
+    _env_arguments(p)
     p.set_defaults(func=cmd_watch)
 
     p = sub.add_parser("compare", help="IOBC vs baseline over seeds (arguments: sb3-iobc compare --help)", add_help=False)
@@ -201,20 +394,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args, extra = parser.parse_known_args(sys.argv[1:] if argv is None else argv)
     if extra and args.command not in ("train", "compare"):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
-    if args.command in ("evaluate",) and args.episodes < 1:
+    if args.command == "evaluate" and args.episodes < 1:
         parser.error("--episodes must be at least 1")
     try:
         return int(args.func(args, extra))
-    except UsageError as exc:
+    except (UsageError, ConfigError) as exc:
         print(f"sb3-iobc {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except Exception as exc:
-        from sb3_iobc.app.zoo import ConfigError
-
-        if isinstance(exc, ConfigError):
-            print(f"sb3-iobc {args.command}: error: {exc}", file=sys.stderr)
-            return 2
-        raise
 
 
 if __name__ == "__main__":

@@ -1,9 +1,11 @@
-"""``python -m sb3_iobc.enjoy``: rl_zoo3's enjoy, with ``iobc_ppo_lstm`` registered and saved configs read safely.
+"""``python -m sb3_iobc.enjoy``: rl_zoo3's enjoy, with our algorithms registered and saved configs read safely.
 
     python -m sb3_iobc.enjoy --algo iobc_ppo_lstm --env ReLeGSim-Small-v0 -f logs --no-render -n 500
 
-rl_zoo3 reads a run's saved ``config.yml`` with ``yaml.UnsafeLoader``; here it is read with a safe loader that
-only understands the ``OrderedDict`` tag rl_zoo3 writes.
+rl_zoo3 reads a run's saved ``config.yml`` and ``args.yml`` with ``yaml.UnsafeLoader`` and imports the wrappers
+they name; here they are read with a safe loader that only understands the ``OrderedDict`` tag rl_zoo3 writes, and
+checked against the config allow-list first. ``--env-package`` / ``--trust-module`` work as in
+:mod:`sb3_iobc.app.train`.
 """
 
 from __future__ import annotations
@@ -11,18 +13,28 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from sb3_iobc.app.zoo import register_with_rl_zoo
+from sb3_iobc.app.train import own_arguments
+from sb3_iobc.app.zoo import ConfigError, register_with_rl_zoo, trust_modules
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    register_with_rl_zoo()
+    own, args = own_arguments(sys.argv[1:] if argv is None else argv)
+    try:
+        trust_modules(*own.trust_module)
+        register_with_rl_zoo(own.env_package)
+    except ConfigError as exc:
+        print(f"sb3_iobc.enjoy: error: {exc}", file=sys.stderr)
+        return 2
     import rl_zoo3.enjoy
 
-    args = list(sys.argv[1:] if argv is None else argv)
     if "--algo" not in args:
         args = ["--algo", "iobc_ppo_lstm", *args]
     sys.argv = ["python -m sb3_iobc.enjoy", *args]
-    rl_zoo3.enjoy.enjoy()
+    try:
+        rl_zoo3.enjoy.enjoy()
+    except ConfigError as exc:
+        print(f"sb3_iobc.enjoy: error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -1,10 +1,16 @@
-"""``python -m sb3_iobc.train``: rl_zoo3's train, with ``iobc_ppo_lstm`` registered and configs checked first.
+"""``python -m sb3_iobc.train``: rl_zoo3's train, with our algorithms registered and configs checked first.
 
-    python -m sb3_iobc.train --algo iobc_ppo_lstm --env ReLeGSim-Small-v0 [--conf-file zoo_configs/iobc_ppo_lstm.yml]
+    python -m sb3_iobc.train --algo iobc_ppo_lstm --env ReLeGSim-Small-v0 [--conf-file my.yml]
 
 Every rl_zoo3 option works (``-i`` resume, ``-optimize``, ``--eval-freq``, ``--save-freq`` ...). Without
-``--conf-file`` the algorithm's file in ``zoo_configs/`` is used. Plain ``python -m rl_zoo3.train`` cannot see
-``iobc_ppo_lstm``: rl_zoo3 only knows the algorithms in its own ``ALGOS`` table.
+``--conf-file`` the algorithm's shipped file (``sb3_iobc/app/zoo_configs/``) is used. Ours, removed before rl_zoo3
+sees the arguments:
+
+* ``--env-package PKG`` (repeatable): import ``PKG`` so it registers its envs, and trust its classes in configs;
+* ``--trust-module PKG`` (repeatable): let configs name classes defined in ``PKG`` (wrappers, callbacks, guides).
+
+Plain ``python -m rl_zoo3.train`` cannot see ``iobc_ppo_lstm``: rl_zoo3 only knows the algorithms in its own
+``ALGOS`` table.
 """
 
 from __future__ import annotations
@@ -13,18 +19,31 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from sb3_iobc.app.zoo import ConfigError, default_config_file, load_config, register_with_rl_zoo
+from sb3_iobc.app.zoo import ConfigError, default_config_file, load_config, register_with_rl_zoo, trust_modules
+
+
+def own_arguments(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
+    """Split off ``--env-package`` / ``--trust-module`` (ours) from the arguments meant for rl_zoo3."""
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)  # "--env" is rl_zoo3's, not "--env-package"
+    parser.add_argument("--env-package", action="append", default=[])
+    parser.add_argument("--trust-module", action="append", default=[])
+    return parser.parse_known_args(list(argv))
 
 
 def zoo_argv(argv: Sequence[str]) -> list[str]:
     """Fill in our defaults (algorithm, config file) and check the config before rl_zoo3 builds anything."""
     argv = list(argv)
-    probe = argparse.ArgumentParser(add_help=False)
+    probe = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     probe.add_argument("--algo", default=None)
     probe.add_argument("--env", default="ReLeGSim-Small-v0")
     probe.add_argument("-conf", "--conf-file", default=None)
-    probe.add_argument("--hyperparams", nargs="+", default=None)
+    probe.add_argument("-n", "--n-timesteps", type=int, default=None)
+    probe.add_argument("--seed", type=int, default=None)
     known, _ = probe.parse_known_args(argv)
+    if known.n_timesteps is not None and known.n_timesteps < 1:
+        raise ConfigError(f"--n-timesteps must be at least 1, got {known.n_timesteps} (leave it out for the config's)")
+    if known.seed is not None and known.seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {known.seed}")
     if known.algo is None:
         argv = ["--algo", "iobc_ppo_lstm", *argv]
         known.algo = "iobc_ppo_lstm"
@@ -39,14 +58,16 @@ def zoo_argv(argv: Sequence[str]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    register_with_rl_zoo()
-    import rl_zoo3.train
-
+    own, rest = own_arguments(sys.argv[1:] if argv is None else argv)
     try:
-        args = zoo_argv(sys.argv[1:] if argv is None else argv)
+        trust_modules(*own.trust_module)
+        register_with_rl_zoo(own.env_package)
+        args = zoo_argv(rest)
     except ConfigError as exc:
         print(f"sb3_iobc.train: error: {exc}", file=sys.stderr)
         return 2
+    import rl_zoo3.train
+
     sys.argv = ["python -m sb3_iobc.train", *args]
     try:
         rl_zoo3.train.train()

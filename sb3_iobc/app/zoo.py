@@ -7,9 +7,14 @@ the name first, then runs rl_zoo3's own ``train`` (Optuna, checkpoints, evaluati
 Safety, where rl_zoo3 is lax:
 
 * hyperparameters are plain YAML data; a class reference is a dotted name, resolved only if it is in
-  :data:`ALLOWED_NAMES` (rl_zoo3 would ``eval`` strings in ``policy_kwargs``/``normalize``);
-* an unknown hyperparameter, callback or wrapper is an error that names it, before anything is built;
-* saved ``config.yml``/``args.yml`` are read with a safe loader (:func:`load_saved_yaml`), not ``UnsafeLoader``;
+  :data:`ALLOWED_NAMES` or a class of a trusted module (:func:`trusted_modules`: your own package, through an
+  entry point or ``--trust-module``); rl_zoo3 would ``eval`` strings in ``policy_kwargs``/``normalize``;
+* strings that look like import names (``pkg.module:Name``) inside ``env_kwargs`` and wrapper arguments go
+  through the same allow-list (:func:`check_import_strings`);
+* an unknown hyperparameter, callback or wrapper, or a value of the wrong type or range, is an error that names
+  it, before anything is built;
+* saved ``config.yml``/``args.yml`` are read with a safe loader (:func:`load_saved_yaml`), not ``UnsafeLoader``,
+  and checked like a config before ``enjoy`` uses them;
 * ``-i`` resume continues the step count (so β and the curriculum continue too) instead of restarting at 0.
 """
 
@@ -17,7 +22,12 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import math
+import re
+import shutil
 from collections import OrderedDict
+from collections.abc import Sequence
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +52,10 @@ ALLOWED_NAMES: frozenset[str] = frozenset(
         "stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes",
         "stable_baselines3.common.torch_layers.CombinedExtractor",
         "stable_baselines3.common.torch_layers.FlattenExtractor",
+        "stable_baselines3.common.vec_env.VecFrameStack",
+        "stable_baselines3.common.vec_env.VecTransposeImage",
+        "gymnasium.wrappers.FlattenObservation",
+        "gymnasium.wrappers.TimeLimit",
         "torch.nn.ReLU",
         "torch.nn.Tanh",
         "torch.nn.ELU",
@@ -51,11 +65,19 @@ ALLOWED_NAMES: frozenset[str] = frozenset(
         "torch.optim.RMSprop",
     }
 )
-# Keys rl_zoo3 itself consumes; everything else must be a constructor argument of the algorithm.
+"""Exact dotted names a config may name. Users add their own modules with :func:`trusted_modules` (below)."""
+
+TRUSTED_MODULES_GROUP = "sb3_iobc.trusted_modules"
+ENV_PACKAGES_GROUP = "sb3_iobc.env_packages"
+_TRUSTED_AT_RUNTIME: set[str] = set()
+# A string in env_kwargs / wrapper arguments that looks like a Gymnasium-style entry point ("pkg.module:Name"):
+# such strings are imported by whatever receives them, so they go through the same allow-list as class names.
+_ENTRY_POINT = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
 ZOO_KEYS = frozenset(
     {"n_envs", "n_timesteps", "policy", "normalize", "env_wrapper", "vec_env_wrapper", "callback", "frame_stack",
      "env_kwargs", "monitor_kwargs", "policy_kwargs"}
 )  # fmt: skip
+"""Keys rl_zoo3 itself consumes; every other key must be a constructor argument of the algorithm."""
 CLASS_KWARGS = ("features_extractor_class", "activation_fn", "optimizer_class")
 
 
@@ -63,15 +85,140 @@ class ConfigError(ValueError):
     """A hyperparameter file or entry that cannot be used; the message names the file, entry and key."""
 
 
-def resolve_name(name: str, where: str) -> Any:
-    """The object behind an allow-listed dotted name."""
-    if name not in ALLOWED_NAMES:
-        raise ConfigError(f"{where}: {name!r} is not an allowed class name (allowed: {sorted(ALLOWED_NAMES)})")
+# ---------------------------------------------------------------------------------------------- the allow-list
+def trust_modules(*modules: str) -> None:
+    """Allow config names from these modules for the rest of the process (``--trust-module``).
+
+    A trusted module ``mypkg`` allows every CLASS defined in ``mypkg`` or below it (``mypkg.wrappers.GuideWrapper``),
+    never a function or an object re-exported from elsewhere, and nothing is ever evaluated.
+    """
+    for module in modules:
+        if not re.fullmatch(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*", module):
+            raise ConfigError(f"--trust-module: {module!r} is not a module name")
+        _TRUSTED_AT_RUNTIME.add(module)
+
+
+def trusted_modules() -> frozenset[str]:
+    """Modules whose classes configs may name: the ``sb3_iobc.trusted_modules`` and ``sb3_iobc.env_packages``
+    entry points of every installed package, plus :func:`trust_modules`.
+
+    A package declares its own in its ``setup.cfg``::
+
+        [options.entry_points]
+        sb3_iobc.trusted_modules =
+            mypkg = mypkg
+    """
+    names = set(_TRUSTED_AT_RUNTIME)
+    for group in (TRUSTED_MODULES_GROUP, ENV_PACKAGES_GROUP):
+        names |= {ep.value.partition(":")[0] for ep in entry_points(group=group)}
+    return frozenset(names)
+
+
+def _import_attr(name: str, where: str) -> Any:
     module, _, attr = name.rpartition(".")
-    return getattr(importlib.import_module(module), attr)
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError, ValueError) as exc:
+        raise ConfigError(f"{where}: cannot import {name!r} ({exc})") from exc
 
 
+def resolve_name(name: str, where: str) -> Any:
+    """The object behind an allowed dotted (or ``module:Name``) name; :class:`ConfigError` for any other name.
+
+    Allowed: the exact names of :data:`ALLOWED_NAMES`, and classes defined in a :func:`trusted_modules` module.
+    """
+    if not isinstance(name, str):
+        raise ConfigError(f"{where}: expected a dotted class name, got {name!r}")
+    dotted = name.replace(":", ".")
+    if dotted in ALLOWED_NAMES:
+        return _import_attr(dotted, where)
+    trusted = trusted_modules()
+    root = next((m for m in sorted(trusted) if dotted.startswith(m + ".")), None)
+    if root is None:
+        raise ConfigError(
+            f"{where}: {name!r} is not an allowed class name (allowed: sb3_iobc.app.zoo.ALLOWED_NAMES and the classes "
+            f"of the trusted modules {sorted(trusted)}; trust your own package with --trust-module PKG or an "
+            f"'{TRUSTED_MODULES_GROUP}' entry point, see docs/zoo.md)"
+        )
+    obj = _import_attr(dotted, where)
+    defined_in = getattr(obj, "__module__", "") or ""
+    if not inspect.isclass(obj) or not (defined_in == root or defined_in.startswith(root + ".")):
+        raise ConfigError(f"{where}: {name!r} is not a class defined in the trusted module {root!r}")
+    return obj
+
+
+def check_import_strings(value: Any, where: str) -> None:
+    """Every string inside ``value`` that looks like an import name (``pkg.module:Name``) must be allowed.
+
+    Such strings (e.g. ReLeGSim's ``env_kwargs: {guides: {3: "pkg.module:Guide"}}``) are imported by whatever
+    receives them, so a config could otherwise name any class.
+    """
+    if isinstance(value, str):
+        if _ENTRY_POINT.fullmatch(value):
+            resolve_name(value, where)
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            check_import_strings(item, f"{where}.{key}")
+    elif isinstance(value, list | tuple):
+        for i, item in enumerate(value):
+            check_import_strings(item, f"{where}[{i}]")
+
+
+# ---------------------------------------------------------------------------------------------- values
+_POSITIVE_INTS = ("n_envs", "n_steps", "batch_size", "n_epochs", "frame_stack", "stats_window_size")
+# name: (low, high, low inclusive)
+_BOUNDED = {
+    "gamma": (0.0, 1.0, True),
+    "gae_lambda": (0.0, 1.0, True),
+    "ent_coef": (0.0, math.inf, True),
+    "vf_coef": (0.0, math.inf, True),
+    "max_grad_norm": (0.0, math.inf, False),
+    "iobc_beta": (0.0, math.inf, True),
+    "n_timesteps": (0.0, math.inf, False),
+    "target_kl": (0.0, math.inf, False),
+}
+_SCHEDULES = ("learning_rate", "clip_range", "clip_range_vf")
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _check_number(value: Any, key: str, where: str, low: float, high: float, low_inclusive: bool) -> None:
+    if not _is_number(value) or not math.isfinite(value):
+        hint = " (write floats as !!float 1e-3: YAML reads a bare 1e-3 as a string)" if isinstance(value, str) else ""
+        raise ConfigError(f"{where}: {key} must be a finite number, got {value!r}{hint}")
+    if value < low or (value == low and not low_inclusive) or value > high:
+        bound = f"{'[' if low_inclusive else '('}{low:g}, {high:g}]"
+        raise ConfigError(f"{where}: {key} must be in {bound}, got {value!r}")
+
+
+def check_values(hyperparams: dict[str, Any], where: str) -> None:
+    """Types and ranges of the common hyperparameters, so ``n_steps: thirty`` fails here, not inside the algorithm."""
+    for key in _POSITIVE_INTS:
+        if key in hyperparams and (
+            not isinstance(hyperparams[key], int) or isinstance(hyperparams[key], bool) or hyperparams[key] < 1
+        ):
+            raise ConfigError(f"{where}: {key} must be a positive integer, got {hyperparams[key]!r}")
+    for key, (low, high, inclusive) in _BOUNDED.items():
+        if key in hyperparams and not (key == "target_kl" and hyperparams[key] is None):
+            _check_number(hyperparams[key], key, where, low, high, inclusive)
+    for key in _SCHEDULES:
+        value = hyperparams.get(key)
+        if value is None and key == "clip_range_vf":
+            continue
+        if isinstance(value, str) and value.startswith("lin_"):
+            try:
+                value = float(value[4:])
+            except ValueError:
+                raise ConfigError(f"{where}: {key}: {hyperparams[key]!r} is not 'lin_<number>'") from None
+        if key in hyperparams:
+            _check_number(value, key, where, 0.0, math.inf, False)
+
+
+# ---------------------------------------------------------------------------------------------- configs
 def algorithm_parameters(algo_cls: type) -> set[str]:
+    """Every constructor argument of ``algo_cls`` and its bases."""
     names: set[str] = set()
     for cls in algo_cls.__mro__:
         if "__init__" in cls.__dict__:
@@ -92,6 +239,7 @@ def check_hyperparams(hyperparams: dict[str, Any], algo: str, where: str) -> dic
     out = dict(hyperparams)
     if "n_timesteps" not in out:
         raise ConfigError(f"{where}: missing 'n_timesteps'")
+    check_values(out, where)
     policy = out.get("policy")
     if isinstance(policy, str) and "." in policy:
         resolve_name(policy, f"{where}: policy")  # checked here; rl_zoo3 imports the (allowed) name itself
@@ -104,14 +252,24 @@ def check_hyperparams(hyperparams: dict[str, Any], algo: str, where: str) -> dic
     for key in CLASS_KWARGS:
         if isinstance(pk.get(key), str):
             pk[key] = resolve_name(pk[key], f"{where}: policy_kwargs.{key}")
+    check_import_strings({k: v for k, v in pk.items() if k not in CLASS_KWARGS}, f"{where}: policy_kwargs")
     if "policy_kwargs" in out:
         out["policy_kwargs"] = pk
+    check_wrappers_and_env_kwargs(out, where)
+    return out
+
+
+def check_wrappers_and_env_kwargs(hyperparams: dict[str, Any], where: str) -> None:
+    """The keys that make rl_zoo3 import or ``eval`` something: allowed names only, never strings to evaluate."""
     for key in ("normalize", "monitor_kwargs"):
-        if isinstance(out.get(key), str):
+        if isinstance(hyperparams.get(key), str):
             raise ConfigError(f"{where}: {key} must be a bool or a mapping, not a string (strings are never eval'd)")
     for key in ("callback", "env_wrapper", "vec_env_wrapper"):
-        _check_class_entries(out.get(key) or [], f"{where}: {key}")
-    return out
+        _check_class_entries(hyperparams.get(key) or [], f"{where}: {key}")
+    env_kwargs = hyperparams.get("env_kwargs")
+    if env_kwargs is not None and not isinstance(env_kwargs, dict):
+        raise ConfigError(f"{where}: env_kwargs must be a mapping, got {type(env_kwargs).__name__}")
+    check_import_strings(env_kwargs or {}, f"{where}: env_kwargs")
 
 
 def _check_class_entries(entries: Any, where: str) -> None:
@@ -122,7 +280,10 @@ def _check_class_entries(entries: Any, where: str) -> None:
             raise ConfigError(f"{where}: entries must be 'dotted.Name' or {{dotted.Name: {{kwargs}}}}, got {entry!r}")
         cls = resolve_name(name, where)
         kwargs = entry[name] if isinstance(entry, dict) else {}
+        if not isinstance(kwargs or {}, dict):
+            raise ConfigError(f"{where} {name}: arguments must be a mapping, got {kwargs!r}")
         _check_kwargs(cls, kwargs or {}, f"{where} {name}")
+        check_import_strings(kwargs or {}, f"{where} {name}")
 
 
 def _check_kwargs(cls: Any, kwargs: dict[str, Any], where: str) -> None:
@@ -141,21 +302,23 @@ def load_config(path: str | Path, env_id: str, algo: str) -> dict[str, Any]:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: malformed YAML: {exc}") from exc
-    except OSError as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"cannot read hyperparameter file {path}: {exc}") from exc
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: the top level must map env ids to hyperparameters")
     key = env_id if env_id in data else "default" if "default" in data else None
     if key is None:
-        ids = sorted(k for k in data if "-v" in k)
+        ids = sorted(k for k in data if isinstance(k, str) and "-v" in k)
         raise ConfigError(f"{path}: no entry for {env_id!r}; entries: {ids}")
     return check_hyperparams(data[key], algo, f"{path}[{key}]")
 
 
 def default_config_file(algo: str) -> Path:
+    """The shipped zoo YAML of an algorithm name (inside the installed package)."""
     return CONFIG_DIR / f"{algo}.yml"
 
 
+# ---------------------------------------------------------------------------------------------- saved runs
 class _SavedConfigLoader(yaml.SafeLoader):
     """Safe loader that also reads the ``OrderedDict`` tag rl_zoo3 writes into ``config.yml``/``args.yml``."""
 
@@ -174,23 +337,15 @@ def load_saved_yaml(path: str | Path) -> Any:
         return yaml.load(f, Loader=_SavedConfigLoader)
 
 
-def register_with_rl_zoo() -> None:
-    """Add our algorithm name to rl_zoo3, import our envs, and make rl_zoo3 check configs and resume properly."""
-    import rl_zoo3
-    import rl_zoo3.enjoy
-    import rl_zoo3.exp_manager
-    import rl_zoo3.train
-    from rl_zoo3.utils import ALGOS
-
-    import relegsim_env  # noqa: F401  (registers the envs: the entry point is the one place that imports it)
-
-    ALGOS.update(ALGO_NAMES)
-    vars(rl_zoo3.train)["ExperimentManager"] = CheckedExperimentManager
-    vars(rl_zoo3.enjoy)["yaml"] = _SafeYaml
+def _checked_saved(data: Any, where: str) -> Any:
+    """A saved ``config.yml`` (hyperparameters) or ``args.yml`` (command line) checked like a config entry."""
+    if isinstance(data, dict):
+        check_wrappers_and_env_kwargs(dict(data), where)
+    return data
 
 
 class _SafeYaml:
-    """Stands in for the ``yaml`` module inside rl_zoo3.enjoy: ``yaml.load`` becomes :func:`load_saved_yaml`'s loader."""
+    """Stands in for the ``yaml`` module inside rl_zoo3.enjoy and rl_zoo3.utils: ``yaml.load`` is safe and checked."""
 
     UnsafeLoader = _SavedConfigLoader
     Loader = _SavedConfigLoader
@@ -198,27 +353,70 @@ class _SafeYaml:
 
     @staticmethod
     def load(stream: Any, Loader: Any = None) -> Any:
-        return yaml.load(stream, Loader=_SavedConfigLoader)
+        return _checked_saved(yaml.load(stream, Loader=_SavedConfigLoader), getattr(stream, "name", "saved config"))
 
     safe_load = staticmethod(yaml.safe_load)
     dump = staticmethod(yaml.dump)
 
 
+# ---------------------------------------------------------------------------------------------- rl-zoo
+def register_with_rl_zoo(env_packages: Sequence[str] = ()) -> None:
+    """Add our algorithm names to rl_zoo3, import the env packages, and make rl_zoo3 check configs and resume properly.
+
+    :param env_packages: modules to import besides those of the ``sb3_iobc.env_packages`` entry points (they register
+        their envs on import, like rl-zoo's ``--gym-packages``)
+    """
+    import rl_zoo3
+    import rl_zoo3.enjoy
+    import rl_zoo3.exp_manager
+    import rl_zoo3.train
+    import rl_zoo3.utils
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_iobc.app.envs import import_env_packages
+
+    import_env_packages(env_packages)
+    ALGOS.update(ALGO_NAMES)
+    vars(rl_zoo3.train)["ExperimentManager"] = CheckedExperimentManager
+    vars(rl_zoo3.enjoy)["yaml"] = _SafeYaml
+    vars(rl_zoo3.utils)["yaml"] = _SafeYaml  # get_saved_hyperparams reads config.yml with yaml.UnsafeLoader
+
+
 class CheckedExperimentManager(ExperimentManager):
-    """rl_zoo3's ExperimentManager with checked hyperparameters and a resume that keeps counting steps."""
+    """rl_zoo3's ExperimentManager with checked hyperparameters, a resume that keeps counting steps, and no empty
+    run folder left behind by a run that failed before it saved anything."""
 
     def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
         hyperparams, saved = super().read_hyperparameters()
         checked = check_hyperparams(hyperparams, self.algo, f"{self.config}[{self.env_name.gym_id}]")
+        check_import_strings(self.env_kwargs or {}, "--env-kwargs")
         return checked, saved
 
-    def learn(self, model: Any) -> None:
-        if not self.continue_training:
-            super().learn(model)
-            return
-        learn = model.learn
-        model.learn = lambda *a, **kw: learn(*a, reset_num_timesteps=False, **kw)
+    def setup_experiment(self) -> Any:
         try:
-            super().learn(model)
-        finally:
-            del model.learn
+            return super().setup_experiment()
+        except BaseException:
+            self.remove_unused_run_folder()
+            raise
+
+    def remove_unused_run_folder(self) -> None:
+        """Delete this run's folder if the run saved no model in it (only rl-zoo's config files)."""
+        folder = Path(getattr(self, "save_path", "") or "")
+        if not folder.name or not folder.is_dir() or any(folder.rglob("*.zip")):
+            return
+        shutil.rmtree(folder, ignore_errors=True)
+
+    def learn(self, model: Any) -> None:
+        try:
+            if not self.continue_training:
+                super().learn(model)
+                return
+            learn = model.learn
+            model.learn = lambda *a, **kw: learn(*a, reset_num_timesteps=False, **kw)
+            try:
+                super().learn(model)
+            finally:
+                del model.learn
+        except BaseException:
+            self.remove_unused_run_folder()
+            raise
