@@ -5,14 +5,14 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?= -n 2
 
-.PHONY: install test pytest lint type format docs bench train clean
+.PHONY: install test pytest lint type format docs bench train wheel-smoke clean
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	# The CPU build of torch first: an unpinned torch would pull a multi-GB CUDA build.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e ".[tests,docs,plots,bench]"
+	$(PY) -m pip install --quiet -e ".[tests,docs,plots,bench,video,tune,minigrid]"
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -28,7 +28,19 @@ type: install
 pytest: install
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-test: lint type pytest
+test: lint type pytest wheel-smoke
+
+# The wheel as a user gets it: built, installed into a clean venv (CPU torch first), one short training run from an
+# empty folder, and its TensorBoard events checked for the iobc/ and curriculum/ scalars.
+SMOKE := build/wheel-smoke
+wheel-smoke: install
+	rm -rf $(SMOKE) && mkdir -p $(SMOKE)/dist $(SMOKE)/run
+	$(PY) -m pip wheel --quiet --no-deps --no-build-isolation -w $(SMOKE)/dist .
+	$(PYTHON) -m venv $(SMOKE)/venv
+	$(SMOKE)/venv/bin/python -m pip install --quiet torch==2.13.0
+	$(SMOKE)/venv/bin/python -m pip install --quiet $(SMOKE)/dist/*.whl
+	cd $(SMOKE)/run && ../venv/bin/sb3-iobc train --timesteps 512 --no-progress
+	$(SMOKE)/venv/bin/python tests/wheel_smoke_check.py $(SMOKE)/run
 
 format: install
 	$(VENV)/bin/ruff check --fix .
@@ -45,4 +57,4 @@ train: install
 	$(VENV)/bin/sb3-iobc train
 
 clean:
-	rm -rf site build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf site build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache
