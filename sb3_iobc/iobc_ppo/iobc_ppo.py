@@ -27,6 +27,7 @@ from sb3_iobc.common.buffers import (
     IOBCRecurrentRolloutBuffer,
     IOBCRecurrentRolloutBufferSamples,
 )
+from sb3_iobc.common.guides import as_action_space_element
 from sb3_iobc.common.tokens import IMPOSSIBLE_LOG_PROB
 from sb3_iobc.iobc_ppo.policies import AutoregressiveLstmPolicy, CnnLstmPolicy, MlpLstmPolicy, MultiInputLstmPolicy
 
@@ -140,23 +141,10 @@ class IOBCRecurrentPPO(RecurrentPPO):
         return guides, flags
 
     def _check_guide(self, raw: Any) -> np.ndarray | None:
-        """The guide action as a flat float array of the action space, or ``None`` when it does not belong to it."""
-        space = self.action_space
-        try:
-            arr = np.asarray(raw, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            return None
-        if not np.all(np.isfinite(arr)):
-            return None
-        if isinstance(space, spaces.Discrete | spaces.MultiDiscrete | spaces.MultiBinary):
-            if not np.all(arr == np.round(arr)):
-                return None
-            shaped = arr.astype(np.int64).reshape(space.shape) if arr.size == int(np.prod(space.shape or (1,))) else None
-            if shaped is None or not space.contains(shaped.item() if isinstance(space, spaces.Discrete) else shaped):
-                return None
-        elif isinstance(space, spaces.Box) and arr.size != int(np.prod(space.shape)):
-            return None
-        return arr.astype(np.float32)
+        """The guide action as a flat float array of the action space, or ``None`` when it does not belong to it
+        (:func:`~sb3_iobc.common.guides.as_action_space_element`: Box bounds included, strings never)."""
+        action = as_action_space_element(raw, self.action_space)
+        return None if action is None else action.astype(np.float32).reshape(-1)
 
     # ------------------------------------------------------------------ the loss
     def _minibatch_loss(

@@ -1,0 +1,328 @@
+"""GuideWrapper (callable, model and agent guides), the one action-space check, and what IOBC does with the channel."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import SubprocVecEnv
+
+from sb3_iobc import IOBCRecurrentPPO
+from sb3_iobc.common.guides import GuideAgent, GuideWrapper, as_action_space_element
+from tests.toy_envs import GuidedIdentityEnv
+
+SMALL = {"lstm_hidden_size": 32, "net_arch": [32]}
+BOX = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+
+
+class _NoGuideEnv(GuidedIdentityEnv):
+    """GuidedIdentityEnv without a guide channel: what GuideWrapper and the no-guide warning start from."""
+
+    def _info(self) -> dict[str, Any]:
+        return {}
+
+
+# ---------------------------------------------------------------- the action-space check
+@pytest.mark.parametrize(
+    ("space", "action", "expected"),
+    [
+        (spaces.Discrete(4), 3, 3),
+        (spaces.Discrete(4), np.int64(0), 0),
+        (spaces.Discrete(4), 2.0, 2),  # a float model output that is an integer
+        (spaces.Discrete(4), [1], 1),
+        (spaces.Discrete(3, start=-1), -1, -1),
+        (spaces.MultiDiscrete([4, 2]), [3, 1], [3, 1]),
+        (spaces.MultiDiscrete([4, 2], start=[1, 0]), (4, 0), [4, 0]),
+        (spaces.MultiBinary(3), [True, False, True], [1, 0, 1]),
+        (BOX, [-1.0, 1.0], [-1.0, 1.0]),  # the bounds are inside
+        (BOX, np.array([0.5, -0.25], dtype=np.float64), [0.5, -0.25]),
+        (BOX, [[0.0], [0.1]], [0.0, 0.1]),  # the right number of entries, reshaped
+    ],
+)
+def test_elements_of_the_action_space_come_back_in_its_dtype(space, action, expected) -> None:
+    element = as_action_space_element(action, space)
+    assert element is not None
+    assert element.dtype == space.dtype and element.shape == space.shape
+    assert space.contains(element[()] if element.ndim == 0 else element)
+    np.testing.assert_allclose(element, expected, rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("space", "action"),
+    [
+        (spaces.Discrete(4), None),
+        (spaces.Discrete(4), "1"),  # numeric strings and bytes convert to numbers but are not actions
+        (spaces.Discrete(4), b"1"),
+        (spaces.Discrete(4), np.str_("1")),
+        (spaces.Discrete(4), ["1"]),
+        (spaces.Discrete(4), 4),
+        (spaces.Discrete(4), -1),
+        (spaces.Discrete(4), 1.5),
+        (spaces.Discrete(4), float("nan")),
+        (spaces.Discrete(4), [1, 2]),
+        (spaces.Discrete(4), 1 + 0j),
+        (spaces.Discrete(4), object()),
+        (spaces.Discrete(3, start=-1), 2),
+        (spaces.MultiDiscrete([4, 2]), [3, 2]),
+        (spaces.MultiDiscrete([4, 2]), [3]),
+        (spaces.MultiDiscrete([4, 2]), [[1, 0], [0]]),  # ragged
+        (spaces.MultiDiscrete([4, 2], start=[1, 0]), [0, 0]),
+        (spaces.MultiBinary(3), [0, 2, 1]),
+        (BOX, [1.5, 0.0]),  # outside the bounds
+        (BOX, [0.0, -1.01]),
+        (BOX, [0.0, float("inf")]),
+        (BOX, [0.0]),
+        (BOX, "0.5"),
+        (spaces.Box(0, 10, (1,), dtype=np.int64), [2.5]),
+    ],
+)
+def test_anything_else_is_not_an_element(space, action) -> None:
+    assert as_action_space_element(action, space) is None
+
+
+# ---------------------------------------------------------------- IOBCRecurrentPPO's check of what arrives in info
+class _GuideValueEnv(GuidedIdentityEnv):
+    """GuidedIdentityEnv whose every guide is one fixed value (set per subclass)."""
+
+    guide_value: Any = None
+
+    def _info(self) -> dict[str, Any]:
+        return {"guide_action": self.guide_value}
+
+
+class _BoxGuideOutsideBounds(_GuideValueEnv):
+    guide_value = np.array([1.5, -3.0], dtype=np.float32)  # Box(-1, 1, (2,))
+
+
+class _NumericStringGuide(_GuideValueEnv):
+    guide_value = "1"
+
+
+class _NumericBytesGuide(_GuideValueEnv):
+    guide_value = b"1"
+
+
+@pytest.mark.parametrize(
+    ("env_cls", "kind"),
+    [(_BoxGuideOutsideBounds, "box"), (_NumericStringGuide, "discrete"), (_NumericBytesGuide, "discrete")],
+)
+def test_invalid_guides_are_counted_and_skipped(env_cls, kind: str) -> None:
+    env = make_vec_env(env_cls, n_envs=2, seed=0, env_kwargs={"kind": kind})
+    model = IOBCRecurrentPPO("MlpLstmPolicy", env, iobc_beta=2.0, n_steps=16, batch_size=32, n_epochs=1, policy_kwargs=SMALL)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the no-guide warning: every guide of this env is invalid
+        model.learn(32)
+    logged = model.logger.name_to_value
+    assert logged["iobc/guided_fraction"] == 0.0
+    assert logged["iobc/invalid_guide_actions"] >= 32  # one per stored step (2 envs x 16 steps), reset guides included
+    assert "iobc/bc_loss" not in logged
+
+
+def test_check_guide_is_the_shared_check() -> None:
+    model = IOBCRecurrentPPO("MlpLstmPolicy", make_vec_env(GuidedIdentityEnv, env_kwargs={"kind": "box"}), policy_kwargs=SMALL)
+    assert model._check_guide([1.5, 0.0]) is None and model._check_guide("0.5") is None
+    np.testing.assert_array_equal(model._check_guide([1.0, -1.0]), np.array([1.0, -1.0], dtype=np.float32))
+
+
+# ---------------------------------------------------------------- GuideWrapper
+def _symbol(obs: np.ndarray) -> int:
+    return int(np.argmax(obs))
+
+
+def test_callable_guide_is_aligned_with_its_observation() -> None:
+    """Over auto-resets, the wrapper's guide equals the env's own exact guide for the observation it comes with."""
+    reference = GuidedIdentityEnv(episode_length=3)
+    wrapped = GuideWrapper(_NoGuideEnv(episode_length=3), lambda obs, info: _symbol(obs))
+    rng = np.random.default_rng(0)
+    obs_r, info_r = reference.reset(seed=5)
+    obs_w, info_w = wrapped.reset(seed=5)
+    for _ in range(20):
+        np.testing.assert_array_equal(obs_r, obs_w)
+        assert ("guide_action" in info_r) == ("guide_action" in info_w)
+        if "guide_action" in info_r:
+            assert info_w["guide_action"] == info_r["guide_action"]
+            assert isinstance(info_w["guide_action"], np.integer)
+        action = int(rng.integers(4))
+        obs_r, _, done, _, info_r = reference.step(action)
+        obs_w, _, done_w, _, info_w = wrapped.step(action)
+        assert done == done_w
+        if done:
+            assert "guide_action" not in info_w  # the last observation of an episode carries no guide
+            obs_r, info_r = reference.reset()
+            obs_w, info_w = wrapped.reset()
+
+
+def test_none_invalid_and_inner_keys() -> None:
+    answers = iter([None, 7, "2", [0.0, 1.0], 2])  # reset, then four steps
+    seen: list[dict[str, Any]] = []
+
+    def guide(obs: np.ndarray, info: dict[str, Any]) -> Any:
+        seen.append(info)
+        return next(answers)
+
+    env = GuideWrapper(GuidedIdentityEnv(episode_length=10), guide)  # the inner env has a guide of its own
+    _, info = env.reset(seed=0)
+    assert "guide_action" not in info and "guide_invalid" not in info  # None: no guide; the inner one is replaced
+    assert "guide_action" in seen[0]  # the callable saw the inner env's info
+    for expected_invalid in (1, 2, 3):
+        _, _, _, _, info = env.step(0)
+        assert "guide_action" not in info and info["guide_invalid"] is True
+        assert env.invalid_guide_actions == expected_invalid
+    _, _, _, _, info = env.step(0)
+    assert info["guide_action"] == 2 and "guide_invalid" not in info
+
+
+def test_box_guides_outside_the_bounds_are_not_sent() -> None:
+    guides = iter([[0.5, 0.5], [1.5, 0.5], [-1.0, 1.0]])
+    env = GuideWrapper(_NoGuideEnv(kind="box"), lambda obs, info: next(guides))
+    _, info = env.reset(seed=0)
+    np.testing.assert_array_equal(info["guide_action"], np.array([0.5, 0.5], dtype=np.float32))
+    assert info["guide_action"].dtype == np.float32
+    _, _, _, _, info = env.step(np.zeros(2, dtype=np.float32))
+    assert "guide_action" not in info and info["guide_invalid"] and env.invalid_guide_actions == 1
+    _, _, _, _, info = env.step(np.zeros(2, dtype=np.float32))
+    np.testing.assert_array_equal(info["guide_action"], [-1.0, 1.0])
+
+
+def test_guide_key_and_kind_detection() -> None:
+    env = GuideWrapper(_NoGuideEnv(), lambda obs, info: 1, guide_key="teacher")
+    _, info = env.reset(seed=0)
+    assert info["teacher"] == 1 and "guide_action" not in info
+    assert env.guide_kind == "callable"
+    with pytest.raises(TypeError, match="guide must be"):
+        GuideWrapper(_NoGuideEnv(), 3)  # type: ignore[arg-type]
+
+
+class _RecordingModel:
+    """A stand-in for an SB3 model that records how predict is called; its state counts the calls of the episode."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[Any, bool, bool]] = []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        self.calls.append((state, bool(episode_start[0]), deterministic))
+        step = 0 if state is None else state[0] + 1
+        return np.int64(_symbol(observation)), (step,)
+
+
+def test_model_guide_carries_its_state_and_resets_it_at_episode_starts() -> None:
+    model = _RecordingModel()
+    env = GuideWrapper(_NoGuideEnv(episode_length=3), model, deterministic=False)
+    assert env.guide_kind == "model"
+    obs, info = env.reset(seed=0)
+    assert info["guide_action"] == _symbol(obs)
+    for _ in range(5):  # an episode of 3 steps: guides for the reset and the first two steps; then a new episode
+        obs, _, done, _, info = env.step(0)
+        if done:
+            obs, info = env.reset()
+    starts = [(None, True), ((0,), False), ((1,), False)]  # reset, step 1, step 2 (step 3 ends the episode)
+    assert [(c[0], c[1]) for c in model.calls] == starts * 2
+    assert all(c[2] is False for c in model.calls)
+
+
+def test_trained_recurrent_model_as_guide_matches_its_own_predict_loop() -> None:
+    teacher = RecurrentPPO("MlpLstmPolicy", make_vec_env(GuidedIdentityEnv, n_envs=1), n_steps=16, policy_kwargs=SMALL, seed=0)
+    env = GuideWrapper(_NoGuideEnv(episode_length=4), teacher)
+    obs, info = env.reset(seed=1)
+    state, start = None, np.array([True])
+    for _ in range(12):
+        expected, state = teacher.predict(obs, state=state, episode_start=start, deterministic=True)
+        assert info["guide_action"] == int(expected)
+        obs, _, done, _, info = env.step(int(expected))
+        start = np.array([False])
+        if done:
+            obs, info = env.reset()
+            state, start = None, np.array([True])
+
+
+class _CountingAgent:
+    """A guide agent: answers the symbol it reads from the unwrapped env, and counts its lifecycle calls."""
+
+    def __init__(self) -> None:
+        self.resets = 0
+        self.acts = 0
+
+    def reset(self, source: Any) -> None:
+        self.resets += 1
+
+    def act(self, source: Any) -> int:
+        self.acts += 1
+        return source._symbol
+
+
+def test_agent_guide_protocol() -> None:
+    agent = _CountingAgent()
+    assert isinstance(agent, GuideAgent)
+    env = GuideWrapper(_NoGuideEnv(episode_length=2), agent)
+    assert env.guide_kind == "agent"
+    obs, info = env.reset(seed=0)
+    assert info["guide_action"] == _symbol(obs) and env.last_action is None
+    obs, _, _, _, info = env.step(3)
+    assert info["guide_action"] == _symbol(obs) and env.last_action == 3
+    env.step(0)  # ends the episode: no act
+    env.reset()
+    assert (agent.resets, agent.acts) == (2, 3)
+    seen = []
+    GuideWrapper(_NoGuideEnv(), _RecordingSourceAgent(seen), agent_source=lambda w: ("source", w.last_action)).reset(seed=0)
+    assert seen == [("reset", ("source", None)), ("act", ("source", None))]
+
+
+class _RecordingSourceAgent:
+    def __init__(self, seen: list) -> None:
+        self.seen = seen
+
+    def reset(self, source: Any) -> None:
+        self.seen.append(("reset", source))
+
+    def act(self, source: Any) -> None:
+        self.seen.append(("act", source))
+
+
+def test_relegsim_rule_agent_through_the_wrapper_equals_the_envs_own_guide() -> None:
+    """The adapter of the docs (agent_source reads the simulation) reproduces ReLeGSim's built-in guide channel."""
+    import relegsim_env  # noqa: F401  (registers the envs)
+    from rule_agents import MoveToPositionAgent
+
+    builtin = gym.make("ReLeGSim-Small-Level1-v0")
+    plain = gym.make("ReLeGSim-Small-Level1-v0", guided_levels=())
+    wrapped = GuideWrapper(plain, MoveToPositionAgent(plain.unwrapped.language), agent_source=lambda w: w.unwrapped.sim)
+    _, info_b = builtin.reset(seed=3)
+    _, info_w = wrapped.reset(seed=3)
+    guided = 0
+    for _ in range(40):
+        assert ("guide_action" in info_b) == ("guide_action" in info_w)
+        if "guide_action" not in info_b:
+            break
+        np.testing.assert_array_equal(info_b["guide_action"], info_w["guide_action"])
+        guided += 1
+        _, _, done, trunc, info_b = builtin.step(info_b["guide_action"])
+        _, _, done_w, trunc_w, info_w = wrapped.step(info_w["guide_action"])
+        assert (done, trunc) == (done_w, trunc_w)
+        if done or trunc:
+            break
+    assert guided >= 5 and wrapped.invalid_guide_actions == 0
+
+
+def test_wrapper_in_subprocesses_feeds_iobc() -> None:
+    """Through make_vec_env(wrapper_class=...) and SubprocVecEnv (the lambda is pickled): IOBC sees every guide."""
+    env = make_vec_env(
+        _NoGuideEnv,
+        n_envs=2,
+        seed=0,
+        vec_env_cls=SubprocVecEnv,
+        wrapper_class=GuideWrapper,
+        wrapper_kwargs={"guide": lambda obs, info: int(np.argmax(obs))},
+    )
+    model = IOBCRecurrentPPO("MlpLstmPolicy", env, n_steps=16, batch_size=32, n_epochs=1, policy_kwargs=SMALL)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        model.learn(32)
+    assert model.logger.name_to_value["iobc/guided_fraction"] == 1.0
+    assert env.get_attr("invalid_guide_actions") == [0, 0]
+    env.close()
