@@ -130,6 +130,36 @@ def test_check_guide_is_the_shared_check() -> None:
     np.testing.assert_array_equal(model._check_guide([1.0, -1.0]), np.array([1.0, -1.0], dtype=np.float32))
 
 
+# ---------------------------------------------------------------- the warning when no guide arrives
+def _no_guide_model(beta: float, guide_key: str = "guide_action") -> IOBCRecurrentPPO:
+    env = make_vec_env(_NoGuideEnv, n_envs=2, seed=0)
+    return IOBCRecurrentPPO(
+        "MlpLstmPolicy", env, iobc_beta=beta, guide_key=guide_key, n_steps=16, batch_size=32, n_epochs=1, policy_kwargs=SMALL
+    )
+
+
+def test_warns_once_when_no_guide_arrives() -> None:
+    model = _no_guide_model(2.0, guide_key="teacher_action")
+    with pytest.warns(UserWarning, match=r"info\['teacher_action'\].*plain RecurrentPPO") as record:
+        model.learn(64)  # two rollouts, one warning
+    assert len([w for w in record if "plain RecurrentPPO" in str(w.message)]) == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model.learn(32, reset_num_timesteps=False)  # the same model does not warn again
+
+
+@pytest.mark.parametrize("guided", [False, True])
+def test_no_warning_at_beta_zero_or_with_guides(guided: bool) -> None:
+    if guided:
+        env = make_vec_env(GuidedIdentityEnv, n_envs=2, seed=0)
+        model = IOBCRecurrentPPO("MlpLstmPolicy", env, n_steps=16, batch_size=32, n_epochs=1, policy_kwargs=SMALL)
+    else:
+        model = _no_guide_model(0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        model.learn(32)
+
+
 # ---------------------------------------------------------------- GuideWrapper
 def _symbol(obs: np.ndarray) -> int:
     return int(np.argmax(obs))

@@ -10,6 +10,7 @@ of an episode, from ``step`` for the next one). The loss lives in :meth:`IOBCRec
 
 from __future__ import annotations
 
+import warnings
 from collections import defaultdict
 from typing import Any, ClassVar, TypeVar
 
@@ -67,6 +68,7 @@ class IOBCRecurrentPPO(RecurrentPPO):
         self.guide_key = guide_key
         self._last_guide: tuple[np.ndarray, np.ndarray] | None = None
         self._invalid_guides = 0
+        self._guide_arrival_checked = False
         super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------ setup
@@ -268,7 +270,28 @@ class IOBCRecurrentPPO(RecurrentPPO):
         self.logger.record("train/clip_range", clip_range)
         if clip_range_vf is not None:
             self.logger.record("train/clip_range_vf", clip_range_vf)
+        self._warn_if_unguided(guide_stats)
         self._record_iobc(logs, guide_stats, impossible)
+
+    def _warn_if_unguided(self, guide_stats: dict[str, float]) -> None:
+        """Once per model, on its first rollout: β > 0 without a single guide action is almost always a wrong key
+        or a missing wrapper, and it would otherwise train as plain RecurrentPPO without a word."""
+        if self._guide_arrival_checked:
+            return
+        self._guide_arrival_checked = True
+        if self.iobc_beta > 0 and guide_stats["guided_fraction"] == 0.0:
+            invalid = (
+                f" ({self._invalid_guides} guide actions outside the action space were skipped)"
+                if self._invalid_guides
+                else ""
+            )
+            warnings.warn(
+                f"IOBCRecurrentPPO: iobc_beta={self.iobc_beta:g} but no observation of the first rollout came with a guide "
+                f"action in info[{self.guide_key!r}]{invalid}, so it trains as plain RecurrentPPO. Put the guide's "
+                "actions there (sb3_iobc.GuideWrapper does it for any env) or pass the env's key as guide_key.",
+                UserWarning,
+                stacklevel=2,
+            )
 
     def _record_iobc(self, logs: dict[str, list[float]], guide_stats: dict[str, float], impossible: float) -> None:
         """TensorBoard scalars under ``iobc/`` (names documented in docs/tensorboard.md)."""
@@ -301,4 +324,4 @@ class IOBCRecurrentPPO(RecurrentPPO):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_last_guide", "_invalid_guides"]
+        return [*super()._excluded_save_params(), "_last_guide", "_invalid_guides", "_guide_arrival_checked"]
