@@ -160,6 +160,22 @@ def test_no_warning_at_beta_zero_or_with_guides(guided: bool) -> None:
         model.learn(32)
 
 
+# ---------------------------------------------------------------- train/std, as RecurrentPPO records it
+def test_box_records_the_same_train_keys_as_recurrent_ppo() -> None:
+    kwargs = dict(n_steps=16, batch_size=32, n_epochs=1, seed=0, policy_kwargs=SMALL)
+    stock = RecurrentPPO("MlpLstmPolicy", make_vec_env(GuidedIdentityEnv, n_envs=2, env_kwargs={"kind": "box"}), **kwargs)
+    stock.learn(32)
+    ours = IOBCRecurrentPPO("MlpLstmPolicy", make_vec_env(GuidedIdentityEnv, n_envs=2, env_kwargs={"kind": "box"}), **kwargs)
+    ours.learn(32)
+
+    def train_keys(model: RecurrentPPO) -> set[str]:
+        return {k for k in model.logger.name_to_value if k.startswith("train/")}
+
+    assert "train/std" in train_keys(stock)
+    assert train_keys(ours) == train_keys(stock)
+    assert ours.logger.name_to_value["train/std"] == pytest.approx(stock.logger.name_to_value["train/std"], rel=1e-3)
+
+
 # ---------------------------------------------------------------- GuideWrapper
 def _symbol(obs: np.ndarray) -> int:
     return int(np.argmax(obs))

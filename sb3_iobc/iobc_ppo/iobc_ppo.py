@@ -266,6 +266,8 @@ class IOBCRecurrentPPO(RecurrentPPO):
         self.logger.record("train/clip_fraction", np.mean(logs["clip_fraction"]))
         self.logger.record("train/loss", loss.item())
         self.logger.record("train/explained_variance", explained_var)
+        if hasattr(self.policy, "log_std"):  # Box actions: the Gaussian's spread, as RecurrentPPO records it
+            self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/clip_range", clip_range)
         if clip_range_vf is not None:
