@@ -7,11 +7,14 @@ Both keep their state ON THE MODEL (``model.iobc_beta*``, ``model.curriculum_sta
 from __future__ import annotations
 
 import math
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import TensorBoardOutputFormat
+
+from sb3_iobc.protocols import curriculum_env_attributes
 
 SCHEDULES = ("linear", "constant", "exponential")
 SAMPLINGS = ("linear", "uniform", "highest")
@@ -121,30 +124,77 @@ def level_weights(
     return w / w.sum()
 
 
+def wilson_lower_bound(wins: float, n: int, z: float) -> float:
+    """One-sided Wilson score lower bound of a win rate after ``wins`` wins in ``n`` episodes (0 for ``n = 0``).
+
+    ``z`` is the standard-normal quantile of the confidence (1.645 for 95 %); at ``z = 0`` it is the plain mean.
+    Wilson rather than the normal approximation because it stays inside [0, 1] and is accurate for small ``n`` and
+    rates near 1, exactly where promotion decisions are made.
+    """
+    if n <= 0:
+        return 0.0
+    p = wins / n
+    zz = z * z
+    centre = p + zz / (2 * n)
+    spread = z * math.sqrt(p * (1.0 - p) / n + zz / (4 * n * n))
+    return (centre - spread) / (1.0 + zz / n)
+
+
+def required_wins(n: int, threshold: float, confidence: float) -> int:
+    """The fewest wins out of ``n`` whose :func:`wilson_lower_bound` at ``confidence`` reaches ``threshold``.
+
+    ``n + 1`` when even ``n`` wins out of ``n`` are not enough (too few episodes to be that sure).
+    """
+    z = NormalDist().inv_cdf(confidence)
+    for k in range(n + 1):
+        # The tolerance keeps exact ties (e.g. 7/10 at 0.7 with z = 0) on the promoting side despite float rounding.
+        if wilson_lower_bound(k, n, z) >= threshold - 1e-12:
+            return k
+    return n + 1
+
+
 class CurriculumCallback(BaseCallback):
-    """Unlocks the next level when the highest unlocked one reaches a win rate; sends the level distribution to the envs.
+    """Unlocks the next level when the highest unlocked one has proven a win rate; sends the level distribution to the envs.
 
     Reads every finished episode's ``info[level_key]`` (1-based level) and ``info[success_key]`` (win) from the
     training env's step infos; any env that reports those two keys works. Episodes of an ``EvalCallback``'s env are
     never seen, so evaluation cannot promote. The distribution goes to every env with
-    ``env_method("set_level_distribution", probs)`` (which reaches through VecEnv wrappers and subprocesses).
+    ``env_method("set_level_distribution", probs)`` (which reaches through VecEnv wrappers and subprocesses). The
+    env must be a :class:`sb3_iobc.protocols.CurriculumEnv`; ``num_levels`` and ``guided_levels`` come from it unless
+    given here.
+
+    Promotion rule: the highest unlocked level promotes when its window holds at least ``min_episodes`` outcomes and
+    the one-sided Wilson lower bound (:func:`wilson_lower_bound`) of their win rate at ``confidence`` reaches
+    ``promotion_threshold``: "we are ``confidence`` sure this level is won at least that often", so a lucky streak
+    does not promote. The test runs after every episode on a sliding window, thousands of times per level, hence
+    the high default (97.5 %, z = 1.96): at ``promotion_threshold=0.7`` it asks for 19 of 20, 42 of 50 or 79 of
+    100 wins. Simulated (2 000 seeded runs, ``window=50, min_episodes=20``): a level won 50 % of the time was
+    promoted within 10 000 episodes in 0.05 % of the runs (the windowed mean alone: 98 %), one won 90 % after a
+    median 21 episodes (90th percentile 39), 80 % after 53, 70 % after 404. A short window is retested on fresh
+    samples more often: with ``window=20`` the 50 % level promoted in 7.7 % of the runs, so keep ``window >= 50``.
+    docs/curriculum.md has the full table. ``confidence=0.5`` (z = 0) is the plain windowed mean of earlier versions.
 
     State (``model.curriculum_state``): the highest unlocked level, the per-level windows of recent wins, episode
     counts and the env step at which each level was reached. On a resumed ``learn()`` the distribution is re-applied
     and, if every env is at a fresh episode start, the envs are reset again so even the first episodes sample from it.
 
     TensorBoard (``curriculum/``): ``max_level``, ``win_rate/level_K``, ``performance_index`` (mean win rate over ALL
-    levels, locked or unplayed levels counting 0: the paper's aggregated win rate), ``level_reached_at/level_K`` and a
-    text summary at the end of training.
+    levels, locked or unplayed levels counting 0: the paper's aggregated win rate), ``level_reached_at/level_K``,
+    ``level_probability/level_K`` (the sampling distribution, every level), ``episodes/level_K`` (finished episodes
+    so far) and a text summary at the end of training; with an IOBC model also ``iobc/guide_agreement/level_K``,
+    the share of the rollout's guided steps of level K where the agent's action equalled the guide's.
 
-    :param num_levels: number of levels
+    :param num_levels: number of levels; ``None`` (default) takes the env's ``num_levels``
     :param initial_levels: levels unlocked at the start (the paper: 3 of 12)
     :param promotion_threshold: win rate of the highest unlocked level that unlocks the next one (the paper: 0.7)
     :param window: episodes per level in the win-rate window
     :param min_episodes: episodes of the highest level needed in its window before it can promote
     :param sampling: ``"linear"``, ``"uniform"`` or ``"highest"`` (see :func:`level_weights`)
-    :param guided_levels: the levels that have a guide (for ``guided_share``)
+    :param guided_levels: the levels that have a guide (for ``guided_share``); ``None`` (default) takes the env's
+        ``guided_levels`` (none when it has no such attribute)
     :param guided_share: if set, the probability mass of the guided levels once unguided ones are unlocked
+    :param confidence: one-sided confidence of the promotion's Wilson lower bound, in [0.5, 1); 0.5 promotes on the
+        windowed mean alone
     :param level_key: info key of the episode's level
     :param success_key: info key of the episode's outcome
     :param verbose: 1 prints promotions
@@ -152,23 +202,32 @@ class CurriculumCallback(BaseCallback):
 
     def __init__(
         self,
-        num_levels: int = 12,
+        num_levels: int | None = None,
         initial_levels: int = 3,
         promotion_threshold: float = 0.7,
         window: int = 100,
         min_episodes: int = 20,
         sampling: str = "linear",
-        guided_levels: tuple[int, ...] | list[int] = (1, 2, 3),
+        guided_levels: tuple[int, ...] | list[int] | None = None,
         guided_share: float | None = None,
+        confidence: float = 0.975,
         level_key: str = "level",
         success_key: str = "is_success",
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
-        if not 1 <= initial_levels <= num_levels:
+        if num_levels is not None and int(num_levels) < 1:
+            raise ValueError(f"num_levels must be >= 1, got {num_levels}")
+        if initial_levels < 1 or (num_levels is not None and initial_levels > num_levels):
             raise ValueError(f"initial_levels must be in 1..num_levels={num_levels}, got {initial_levels}")
         if not 0.0 < promotion_threshold <= 1.0:
             raise ValueError(f"promotion_threshold must be in (0, 1], got {promotion_threshold}")
+        if not 0.5 <= confidence < 1.0:
+            raise ValueError(f"confidence must be in [0.5, 1), got {confidence}")
+        if promotion_threshold >= 1.0 and confidence > 0.5:
+            raise ValueError(
+                "promotion_threshold=1 cannot be proven by a confidence bound; use confidence=0.5 or a lower threshold"
+            )
         if window < 1 or not 1 <= min_episodes <= window:
             raise ValueError(
                 f"need window >= 1 and 1 <= min_episodes <= window, got window={window}, min_episodes={min_episodes}"
@@ -177,16 +236,23 @@ class CurriculumCallback(BaseCallback):
             raise ValueError(f"sampling must be one of {SAMPLINGS}, got {sampling!r}")
         if guided_share is not None and not 0.0 <= guided_share <= 1.0:
             raise ValueError(f"guided_share must be in [0, 1], got {guided_share}")
-        self.num_levels = num_levels
+        self._num_levels_arg = None if num_levels is None else int(num_levels)
+        self._guided_levels_arg = None if guided_levels is None else tuple(int(k) for k in guided_levels)
+        # Set at _init_callback from the arguments or the env; until then the library assumes nothing about the env.
+        self.num_levels = self._num_levels_arg or 0
+        self.guided_levels: tuple[int, ...] = self._guided_levels_arg or ()
         self.initial_levels = initial_levels
         self.promotion_threshold = promotion_threshold
         self.window = window
         self.min_episodes = min_episodes
         self.sampling = sampling
-        self.guided_levels = tuple(int(k) for k in guided_levels)
         self.guided_share = guided_share
+        self.confidence = confidence
         self.level_key = level_key
         self.success_key = success_key
+        # Wins needed for each window length, so that record() (called every episode) only compares two ints.
+        self._required = [required_wins(n, promotion_threshold, confidence) for n in range(window + 1)]
+        self._agreement: dict[int, list[int]] = {}  # level -> [steps where action == guide, guided steps], per rollout
 
     # ------------------------------------------------------------------ state on the model
     @property
@@ -202,7 +268,12 @@ class CurriculumCallback(BaseCallback):
         """The recent outcomes per level (the lists in ``model.curriculum_state``, oldest first)."""
         return {int(k): v for k, v in self.state["windows"].items()}
 
+    def required_wins(self, n: int) -> int:
+        """Wins among the last ``n`` episodes (``min_episodes <= n <= window``) that promote the highest level."""
+        return self._required[n]
+
     def _init_callback(self) -> None:
+        self._resolve_env_attributes()
         state = getattr(self.model, "curriculum_state", None)
         if not state:
             state = {
@@ -212,6 +283,34 @@ class CurriculumCallback(BaseCallback):
                 "reached_at": {str(k): 0 for k in range(1, self.initial_levels + 1)},
             }
             self.model.curriculum_state = state  # type: ignore[attr-defined]
+
+    def _resolve_env_attributes(self) -> None:
+        """Check the env is a CurriculumEnv, and take ``num_levels`` / ``guided_levels`` from it where not given."""
+        env = self.training_env
+        protocol = "sb3_iobc.protocols.CurriculumEnv"
+        if env is None:
+            raise TypeError(f"CurriculumCallback needs a model with a training env (a {protocol})")
+        if not env.has_attr("set_level_distribution"):
+            raise TypeError(
+                "CurriculumCallback needs a training env with a set_level_distribution(probs) method to send the level "
+                f"distribution to, and {type(env).__name__}'s envs have none: implement {protocol}"
+            )
+        found = curriculum_env_attributes(env)
+        if self._num_levels_arg is not None:
+            self.num_levels = self._num_levels_arg
+        elif found is not None:
+            self.num_levels = found[0]
+        else:
+            raise TypeError(
+                "CurriculumCallback(num_levels=None) takes num_levels from the env, which has none: "
+                f"implement {protocol} or pass num_levels"
+            )
+        if self._guided_levels_arg is not None:
+            self.guided_levels = self._guided_levels_arg
+        else:
+            self.guided_levels = found[1] if found is not None else ()
+        if not 1 <= self.initial_levels <= self.num_levels:
+            raise ValueError(f"initial_levels must be in 1..num_levels={self.num_levels}, got {self.initial_levels}")
 
     def probabilities(self) -> np.ndarray:
         return level_weights(self.max_level, self.sampling, self.guided_levels, self.guided_share, self.num_levels)
@@ -229,38 +328,66 @@ class CurriculumCallback(BaseCallback):
             refresh = getattr(model, "_refresh_guides_after_reset", None)
             if refresh is not None:
                 refresh()
+        self._agreement = {}
         self._log()
 
     # ------------------------------------------------------------------ counting and promotion
     def _on_step(self) -> bool:
         infos = self.locals.get("infos", [])
         dones = self.locals.get("dones", np.zeros(len(infos), dtype=bool))
+        self._count_guide_agreement(infos)
         for done, info in zip(dones, infos, strict=False):
             if done and self.level_key in info and self.success_key in info:
                 self.record(int(info[self.level_key]), bool(info[self.success_key]))
         return True
 
+    def _count_guide_agreement(self, infos: list[dict[str, Any]]) -> None:
+        """Per level, how often this step's action equalled the guide of the observation it was taken on.
+
+        ``on_step`` runs right after ``env.step`` and before IOBCRecurrentPPO's ``_update_info_buffer``, so
+        ``model._last_guide`` is still the guide of the observation the actions were taken on; the step's info
+        carries that episode's level (a final info still names the finished episode's level).
+        """
+        last = getattr(self.model, "_last_guide", None)
+        actions = self.locals.get("actions")
+        if last is None or actions is None:
+            return
+        guides, flags = last
+        n = len(flags)
+        acts = np.asarray(actions, dtype=np.float64).reshape(n, -1)
+        if acts.shape[1] != guides.shape[1]:
+            return
+        agree = np.all(np.isclose(acts, guides, atol=1e-6), axis=1)  # the buffer's guide_statistics() rule
+        for i in np.flatnonzero(flags > 0):
+            level = infos[i].get(self.level_key) if i < len(infos) else None
+            if level is not None:
+                counts = self._agreement.setdefault(int(level), [0, 0])
+                counts[0] += int(agree[i])
+                counts[1] += 1
+
     def record(self, level: int, won: bool) -> None:
-        """Count one finished episode, and promote if the highest unlocked level has reached the threshold."""
+        """Count one finished episode, and promote if the highest unlocked level has proven the threshold."""
         if not 1 <= level <= self.num_levels:
             return
-        window = self.state["windows"].setdefault(str(level), [])
-        window.append(float(won))
-        del window[: -self.window]
-        self.state["episodes"][str(level)] = int(self.state["episodes"].get(str(level), 0)) + 1
-        top = self.max_level
-        if (
-            level == top
-            and top < self.num_levels
-            and len(window) >= self.min_episodes
-            and float(np.mean(window)) >= self.promotion_threshold
-        ):
-            self.state["max_level"] = top + 1
-            self.state["reached_at"][str(top + 1)] = int(self.num_timesteps)
+        state = self.state
+        key = str(level)
+        window = state["windows"].setdefault(key, [])
+        window.append(1.0 if won else 0.0)
+        if len(window) > self.window:
+            del window[: -self.window]
+        state["episodes"][key] = int(state["episodes"].get(key, 0)) + 1
+        top = int(state["max_level"])
+        if level != top or top >= self.num_levels or len(window) < self.min_episodes:
+            return
+        n, wins = len(window), int(sum(window))
+        if wins >= self._required[n]:
+            state["max_level"] = top + 1
+            state["reached_at"][str(top + 1)] = int(self.num_timesteps)
             window.clear()  # stale wins must not promote twice
             if self.verbose:
                 print(
-                    f"Curriculum: level {top} won {self.promotion_threshold:.0%}+, "
+                    f"Curriculum: level {top} won {wins} of its last {n} episodes (win rate >= "
+                    f"{self.promotion_threshold:.0%} at {self.confidence:.0%} confidence), "
                     f"unlocking level {top + 1} at {self.num_timesteps} steps"
                 )
             self._apply()
@@ -280,9 +407,19 @@ class CurriculumCallback(BaseCallback):
         self.logger.record("curriculum/performance_index", self.performance_index())
         for level, step in sorted(self.state["reached_at"].items(), key=lambda kv: int(kv[0])):
             self.logger.record(f"curriculum/level_reached_at/level_{level}", int(step))
+        for level, prob in enumerate(self.probabilities(), start=1):
+            self.logger.record(f"curriculum/level_probability/level_{level}", float(prob))
+        for level, count in sorted(self.state["episodes"].items(), key=lambda kv: int(kv[0])):
+            self.logger.record(f"curriculum/episodes/level_{level}", int(count))
+
+    def _log_guide_agreement(self) -> None:
+        for level, (agreed, guided) in sorted(self._agreement.items()):
+            self.logger.record(f"iobc/guide_agreement/level_{level}", agreed / guided)
+        self._agreement = {}
 
     def _on_rollout_end(self) -> None:
         self._log()
+        self._log_guide_agreement()
 
     def _on_training_end(self) -> None:
         self._log()
