@@ -1,10 +1,25 @@
 """sb3-iobc: Curriculum Interleaved Online Behavior Cloning (IOBC) for Stable-Baselines3.
 
 from sb3_iobc import IOBCRecurrentPPO, BetaScheduleCallback, CurriculumCallback
+
+This is the library: it imports no env package, no rl_zoo3 and no optional extra (the application, with configs,
+the zoo and the ``sb3-iobc`` command, is :mod:`sb3_iobc.app`).
 """
 
 from sb3_iobc.callbacks import BetaScheduleCallback, CurriculumCallback
+from sb3_iobc.common.guides import GuideWrapper
+from sb3_iobc.common.safe_load import CheckpointError, UnsafeCheckpointError, safe_load
 from sb3_iobc.iobc_ppo import AutoregressiveLstmPolicy, IOBCRecurrentPPO
 from sb3_iobc.version import __version__
 
-__all__ = ["AutoregressiveLstmPolicy", "BetaScheduleCallback", "CurriculumCallback", "IOBCRecurrentPPO", "__version__"]
+__all__ = [
+    "AutoregressiveLstmPolicy",
+    "BetaScheduleCallback",
+    "CheckpointError",
+    "CurriculumCallback",
+    "GuideWrapper",
+    "IOBCRecurrentPPO",
+    "UnsafeCheckpointError",
+    "__version__",
+    "safe_load",
+]

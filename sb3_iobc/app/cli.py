@@ -28,6 +28,7 @@ import numpy as np
 from sb3_iobc.app.zoo import ConfigError, trust_modules
 
 VIDEO_FORMATS = (".gif", ".mp4")
+UNSAFE_HELP = "load the model with SB3's load, which runs code pickled in the file: for files you trust only"
 
 
 class UsageError(Exception):
@@ -50,13 +51,22 @@ def make_env(env_id: str, env_kwargs: dict[str, Any], render_mode: str | None = 
         raise UsageError(f"--env {env_id} --env-kwargs {json.dumps(env_kwargs)}: {exc}") from exc
 
 
-def load_model(path: str, env: Any = None) -> Any:
-    """Load an IOBCRecurrentPPO or RecurrentPPO checkpoint; a clear error for a missing or corrupt file."""
-    from sb3_iobc import IOBCRecurrentPPO
+def load_model(path: str, env: Any, unsafe: bool = False) -> Any:
+    """Load an IOBCRecurrentPPO or RecurrentPPO checkpoint for ``env``; a clear error for a missing or bad file.
+
+    By default with :func:`sb3_iobc.safe_load` (nothing in the file is unpickled; spaces come from ``env``);
+    ``unsafe=True`` (``--unsafe-load``) uses SB3's ``load``, which runs whatever the file's pickles hold.
+    """
+    from sb3_iobc import CheckpointError, IOBCRecurrentPPO, safe_load
 
     p = Path(path)
     if not p.is_file():
         raise UsageError(f"model file {path!r} does not exist")
+    if not unsafe:
+        try:
+            return safe_load(p, env=env, device="cpu")
+        except (CheckpointError, TypeError) as exc:
+            raise UsageError(str(exc)) from exc
     try:
         return IOBCRecurrentPPO.load(p, device="cpu")
     except (zipfile.BadZipFile, KeyError, ValueError, EOFError, RuntimeError, TypeError) as exc:
@@ -162,6 +172,8 @@ def cmd_train(args: argparse.Namespace, extra: list[str]) -> int:
         if not Path(args.resume).is_file():
             raise UsageError(f"--resume: {args.resume!r} does not exist")
         argv += ["-i", args.resume]
+        if args.unsafe_load:
+            argv.append("--unsafe-load")
     if not args.no_progress:
         argv.append("-P")
     for package in args.env_package:
@@ -223,7 +235,7 @@ def cmd_evaluate(args: argparse.Namespace, extra: list[str]) -> int:
     env_kwargs = _env_kwargs(args.env_kwargs)
     probe = make_env(args.env, env_kwargs)
     levels = curriculum_levels(probe, args.levels, "--levels")
-    model = load_model(args.model, probe)
+    model = load_model(args.model, probe, args.unsafe_load)
     check_spaces(model, probe, args.env)
     probe.close()
     mode = "stochastic" if args.stochastic else "deterministic"
@@ -311,7 +323,7 @@ def cmd_watch(args: argparse.Namespace, extra: list[str]) -> int:
     (level,) = curriculum_levels(env, None if args.level is None else [str(args.level)], "--level")
     set_level(env, level)
     if args.model is not None:
-        model = load_model(args.model, env)
+        model = load_model(args.model, env, args.unsafe_load)
         check_spaces(model, env, args.env)
         act = _model_actor(model, not args.stochastic)
     else:
@@ -345,6 +357,7 @@ def _env_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trust-module", action="append", default=[], help="let configs name classes of this module")
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of playing greedily")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--unsafe-load", action="store_true", help=UNSAFE_HELP)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -361,6 +374,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tensorboard-log", default="runs", help="TensorBoard folder")
     p.add_argument("--eval-freq", type=int, default=-1, help="rl-zoo evaluation every N steps (-1: off)")
     p.add_argument("--resume", default=None, help="a saved .zip to continue (steps, β and level continue)")
+    p.add_argument("--unsafe-load", action="store_true", help=UNSAFE_HELP)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--env-package", action="append", default=[], help="import this package first (registers its envs)")
     p.add_argument("--trust-module", action="append", default=[], help="let configs name classes of this module")

@@ -7,7 +7,9 @@ Every rl_zoo3 option works (``-i`` resume, ``-optimize``, ``--eval-freq``, ``--s
 sees the arguments:
 
 * ``--env-package PKG`` (repeatable): import ``PKG`` so it registers its envs, and trust its classes in configs;
-* ``--trust-module PKG`` (repeatable): let configs name classes defined in ``PKG`` (wrappers, callbacks, guides).
+* ``--trust-module PKG`` (repeatable): let configs name classes defined in ``PKG`` (wrappers, callbacks, guides);
+* ``--unsafe-load``: ``-i MODEL.zip`` is loaded with SB3's ``load`` (which unpickles the file) instead of
+  :func:`sb3_iobc.safe_load`: for files you trust only.
 
 Plain ``python -m rl_zoo3.train`` cannot see ``iobc_ppo_lstm``: rl_zoo3 only knows the algorithms in its own
 ``ALGOS`` table.
@@ -27,6 +29,7 @@ def own_arguments(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
     parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)  # "--env" is rl_zoo3's, not "--env-package"
     parser.add_argument("--env-package", action="append", default=[])
     parser.add_argument("--trust-module", action="append", default=[])
+    parser.add_argument("--unsafe-load", action="store_true")
     return parser.parse_known_args(list(argv))
 
 
@@ -61,7 +64,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     own, rest = own_arguments(sys.argv[1:] if argv is None else argv)
     try:
         trust_modules(*own.trust_module)
-        register_with_rl_zoo(own.env_package)
+        register_with_rl_zoo(own.env_package, unsafe_load=own.unsafe_load)
         args = zoo_argv(rest)
     except ConfigError as exc:
         print(f"sb3_iobc.train: error: {exc}", file=sys.stderr)
@@ -69,9 +72,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     import rl_zoo3.train
 
     sys.argv = ["python -m sb3_iobc.train", *args]
+    from sb3_iobc import CheckpointError
+
     try:
         rl_zoo3.train.train()
-    except ConfigError as exc:
+    except (ConfigError, CheckpointError) as exc:
         print(f"sb3_iobc.train: error: {exc}", file=sys.stderr)
         return 2
     return 0

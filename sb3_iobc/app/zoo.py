@@ -360,11 +360,14 @@ class _SafeYaml:
 
 
 # ---------------------------------------------------------------------------------------------- rl-zoo
-def register_with_rl_zoo(env_packages: Sequence[str] = ()) -> None:
-    """Add our algorithm names to rl_zoo3, import the env packages, and make rl_zoo3 check configs and resume properly.
+def register_with_rl_zoo(env_packages: Sequence[str] = (), unsafe_load: bool = False) -> None:
+    """Add our algorithm names to rl_zoo3, import the env packages, and make rl_zoo3 check configs, load models
+    safely and resume properly.
 
     :param env_packages: modules to import besides those of the ``sb3_iobc.env_packages`` entry points (they register
         their envs on import, like rl-zoo's ``--gym-packages``)
+    :param unsafe_load: load ``-i`` and enjoy's models with SB3's ``load`` (unpickles the file) instead of
+        :func:`sb3_iobc.safe_load`
     """
     import rl_zoo3
     import rl_zoo3.enjoy
@@ -377,14 +380,64 @@ def register_with_rl_zoo(env_packages: Sequence[str] = ()) -> None:
 
     import_env_packages(env_packages)
     ALGOS.update(ALGO_NAMES)
+    CheckedExperimentManager.unsafe_load = unsafe_load
     vars(rl_zoo3.train)["ExperimentManager"] = CheckedExperimentManager
     vars(rl_zoo3.enjoy)["yaml"] = _SafeYaml
     vars(rl_zoo3.utils)["yaml"] = _SafeYaml  # get_saved_hyperparams reads config.yml with yaml.UnsafeLoader
+    if not unsafe_load:
+        _load_enjoy_models_safely(rl_zoo3.enjoy)
+
+
+def _load_enjoy_models_safely(enjoy_module: Any) -> None:
+    """rl_zoo3.enjoy builds its env, then calls ``ALGOS[algo].load(path, ...)`` without it: remember the env it
+    built and answer ``load`` with :func:`sb3_iobc.safe_load` on that env's spaces."""
+    from sb3_iobc.common.safe_load import safe_load
+
+    create_test_env = enjoy_module.create_test_env
+    built: list[Any] = []
+
+    def remember_env(*args: Any, **kwargs: Any) -> Any:
+        env = create_test_env(*args, **kwargs)
+        built.append(env)
+        return env
+
+    class SafeLoading:
+        def __init__(self, algorithm: type) -> None:
+            self.algorithm = algorithm
+
+        def load(self, path: Any, env: Any = None, **kwargs: Any) -> Any:
+            return safe_load(path, env=env if env is not None else built[-1], algorithm=self.algorithm, **kwargs)
+
+    algos = dict(enjoy_module.ALGOS)
+    vars(enjoy_module)["create_test_env"] = remember_env
+    vars(enjoy_module)["ALGOS"] = {name: SafeLoading(cls) for name, cls in algos.items()}
 
 
 class CheckedExperimentManager(ExperimentManager):
-    """rl_zoo3's ExperimentManager with checked hyperparameters, a resume that keeps counting steps, and no empty
-    run folder left behind by a run that failed before it saved anything."""
+    """rl_zoo3's ExperimentManager with checked hyperparameters, ``-i`` models loaded safely, a resume that keeps
+    counting steps, and no empty run folder left behind by a run that failed before it saved anything."""
+
+    unsafe_load = False
+
+    def _load_pretrained_agent(self, hyperparams: dict[str, Any], env: Any) -> Any:
+        if self.unsafe_load:
+            return super()._load_pretrained_agent(hyperparams, env)
+        from rl_zoo3.utils import ALGOS
+
+        from sb3_iobc.common.safe_load import safe_load
+
+        print("Loading pretrained agent (safe loader: nothing in the file is unpickled)")
+        kwargs = {k: v for k, v in hyperparams.items() if k not in ("policy", "policy_kwargs")}  # as rl-zoo does
+        return safe_load(
+            self.trained_agent,
+            env=env,
+            algorithm=ALGOS[self.algo],
+            seed=self.seed,
+            tensorboard_log=self.tensorboard_log,
+            verbose=self.verbose,
+            device=self.device,
+            **kwargs,
+        )
 
     def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
         hyperparams, saved = super().read_hyperparameters()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import warnings
 from collections import defaultdict
+from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -29,6 +30,7 @@ from sb3_iobc.common.buffers import (
     IOBCRecurrentRolloutBufferSamples,
 )
 from sb3_iobc.common.guides import as_action_space_element
+from sb3_iobc.common.safe_load import MANIFEST_FIELD, build_manifest
 from sb3_iobc.common.tokens import IMPOSSIBLE_LOG_PROB
 from sb3_iobc.iobc_ppo.policies import AutoregressiveLstmPolicy, CnnLstmPolicy, MlpLstmPolicy, MultiInputLstmPolicy
 
@@ -327,3 +329,9 @@ class IOBCRecurrentPPO(RecurrentPPO):
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_last_guide", "_invalid_guides", "_guide_arrival_checked"]
+
+    def save(self, path: Any, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None) -> None:
+        """SB3's save, plus a plain-JSON ``safe_manifest`` field (the policy's class and kwargs by name), from which
+        :func:`~sb3_iobc.common.safe_load.safe_load` rebuilds even policy kwargs that SB3 can only pickle."""
+        setattr(self, MANIFEST_FIELD, build_manifest(self))
+        super().save(path, exclude=exclude, include=include)
