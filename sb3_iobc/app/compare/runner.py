@@ -1,80 +1,88 @@
-"""IOBC vs the unguided baseline (and the paper's ablations) over several seeds: runs, a tidy table and plots.
+"""One run of ``sb3-iobc compare``: its spec, its model (built the way ``sb3-iobc train`` builds one), checkpoints, resume.
 
-    sb3-iobc compare --timesteps 40000 --seeds 0 1 2 --workers 2 --out experiments/out
+**Building.** A run's hyperparameters are its zoo entry plus the run's overrides, checked together by
+:func:`sb3_iobc.app.zoo.check_hyperparams`; then rl-zoo's own ExperimentManager preprocessing (the code ``sb3-iobc
+train`` runs) turns them into the algorithm's arguments and its env, so every zoo key means what it means in train:
+``normalize`` (VecNormalize, with the algorithm's γ), ``env_wrapper`` and ``vec_env_wrapper`` (allow-listed classes,
+resolved by :func:`sb3_iobc.app.zoo.resolve_name`), ``frame_stack`` (VecFrameStack), ``monitor_kwargs`` (the Monitor's
+arguments), ``env_kwargs`` and ``lin_<x>`` schedules. A value compare cannot honour is a :class:`ConfigError` naming
+the key. Differences from train, on purpose: the budget is the run's ``timesteps`` (the config's ``n_timesteps`` is
+replaced, as train's ``-n`` does), the β decay is the variant's share of it, the DashboardCallback is left out (images
+are for people; the comparison records numbers), and no log folder, Monitor file, evaluation or final model is written.
 
-Every run takes its hyperparameters from the zoo configs (``iobc_ppo_lstm.yml`` / ``ppo_lstm.yml``) and applies only
-the variant's overrides. Runs are resumable: a finished run is skipped, an interrupted one restarts from its last
-checkpoint. The CPU scale is stated in the summary: β decays are fractions of the run's budget, keeping the paper's
-ratios (Fig. 5: 100 M vs 300 M decay steps → 1 : 3; Fig. 6: β = 1 vs β = 4 with the same decay).
+**Nothing lost.** One ``learn()`` per run (so schedules span the whole budget); every ``checkpoint_every`` env steps,
+at the next rollout boundary (after the update, so weights and rows agree), the run writes ``<stem>.ckpt.zip``: SB3's
+model zip plus, inside the same zip, the rows recorded so far, the step count they end at and the VecNormalize
+statistics. It is one file written atomically (:mod:`sb3_iobc.app.compare.files`), so rows can never be a checkpoint
+behind or ahead of the weights, and the one before it is kept as ``<stem>.ckpt.prev.zip``. On resume the newest
+usable checkpoint wins: a damaged one is reported (:class:`CheckpointWarning`), removed, and the previous one is used;
+with neither the run starts over. Loading goes through :func:`sb3_iobc.common.safe_load.safe_load` and the extra
+members are plain JSON, so nothing in a checkpoint is unpickled. The finished run is ``<stem>.json`` (atomic too); its checkpoints are then removed.
+A run that records no rollout writes no result file.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
+import inspect
+import itertools
 import json
-import os
 import time
 import warnings
-from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from sb3_iobc.app.zoo import ALGO_NAMES, default_config_file, load_config, resolve_name
-
-
-@dataclass(frozen=True)
-class Variant:
-    """One arm of the comparison.
-
-    :param name: file-name-safe name
-    :param algo: zoo algorithm name
-    :param beta: β override (None: the config's)
-    :param decay_fraction: β decay length as a share of the run's budget (None: the config's ``decay_steps``)
-    :param paper: what it stands for in the paper
-    :param env_kwargs: extra env arguments (e.g. other guides)
-    """
-
-    name: str
-    algo: str
-    beta: float | None = None
-    decay_fraction: float | None = None
-    paper: str = ""
-    env_kwargs: tuple[tuple[str, Any], ...] = ()
-
-
-MAIN = (
-    Variant("iobc", "iobc_ppo_lstm", decay_fraction=0.5, paper="IOBC, β = 2 decayed over 40 M steps (Fig. 7-10, blue)"),
-    Variant("baseline", "ppo_lstm", paper="RL without guidance (Fig. 7-10, green)"),
+from sb3_iobc.app.compare.files import atomic_file, temporary_path, write_text
+from sb3_iobc.app.compare.variants import VARIANTS, Variant
+from sb3_iobc.app.envs import import_env_packages
+from sb3_iobc.app.zoo import (
+    ALGO_NAMES,
+    CheckedExperimentManager,
+    ConfigError,
+    check_hyperparams,
+    default_config_file,
+    load_config,
+    resolve_name,
+    trust_modules,
 )
-ABLATIONS = (
-    Variant("decay_short", "iobc_ppo_lstm", beta=2.0, decay_fraction=0.25, paper="β = 2, 100 M decay steps (Fig. 5, red)"),
-    Variant("decay_long", "iobc_ppo_lstm", beta=2.0, decay_fraction=0.75, paper="β = 2, 300 M decay steps (Fig. 5, green)"),
-    Variant("beta_high", "iobc_ppo_lstm", beta=4.0, decay_fraction=0.25, paper="β = 4, 20 M decay steps (Fig. 6, blue)"),
-    Variant("beta_low", "iobc_ppo_lstm", beta=1.0, decay_fraction=0.25, paper="β = 1, 20 M decay steps (Fig. 6, black)"),
-)
-REPEATING_GUIDES = {
-    1: "rule_agents:RepeatingMoveToPositionAgent",
-    2: "rule_agents:RepeatingMoveToPositionAgent",
-    3: "rule_agents:RepeatingFlankingAttackAgent",
-}
-EXTRA = (
-    Variant("iobc_repeating", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", REPEATING_GUIDES),),
-            paper="IOBC as above, with guides that re-issue their orders every step (not in the paper)"),
-    Variant("beta_small", "iobc_ppo_lstm", beta=0.25, decay_fraction=0.5,
-            paper="IOBC with beta = 0.25 decayed over half the budget (not in the paper)"),
-    Variant("beta_half", "iobc_ppo_lstm", beta=0.5, decay_fraction=0.5,
-            paper="IOBC with beta = 0.5 decayed over half the budget (not in the paper)"),
-)  # fmt: skip
-VARIANTS = {v.name: v for v in MAIN + ABLATIONS + EXTRA}
+from sb3_iobc.common.safe_load import CheckpointError, safe_load
+
+STATE_MEMBER = "sb3_iobc_compare/state.json"
+"""The checkpoint zip's member with the rows so far (SB3's loader ignores members that are not ``data``/``*.pth``)."""
+VECNORMALIZE_MEMBER = "sb3_iobc_compare/vecnormalize.json"
+"""The member with the VecNormalize statistics, as plain JSON: resuming must not unpickle anything from the file."""
+
+
+class CheckpointWarning(UserWarning):
+    """A checkpoint or result file that could not be used (torn by a kill, truncated, inconsistent) was removed."""
 
 
 @dataclass
 class RunSpec:
+    """One run: an arm, a seed and a budget.
+
+    :param variant: a name of :data:`sb3_iobc.app.compare.variants.VARIANTS`
+    :param seed: seed of the env and the algorithm
+    :param timesteps: env steps of the run (replaces the config's ``n_timesteps``)
+    :param env_id: env id with an entry (or a ``default``) in the algorithm's zoo config
+    :param out: output folder
+    :param checkpoint_every: env steps between checkpoints, taken at the next rollout boundary; at least 1
+    :param extra: hyperparameter overrides applied over the zoo entry, like train's ``--hyperparams``
+    :param policy_kwargs: merged into the config's ``policy_kwargs`` (the config's other entries are kept)
+    :param config: the zoo YAML to read (None: the algorithm's shipped file)
+    :param env_packages: modules to import so that they register their envs (train's ``--env-package``)
+    :param trusted_modules: modules whose classes the config may name (train's ``--trust-module``)
+    """
+
     variant: str
     seed: int
     timesteps: int
@@ -82,98 +90,410 @@ class RunSpec:
     out: str
     checkpoint_every: int = 10_000
     extra: dict[str, Any] = field(default_factory=dict)
-    policy_kwargs: dict[str, Any] = field(default_factory=dict)  # merged into the config's policy_kwargs
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    config: str | None = None
+    env_packages: tuple[str, ...] = ()
+    trusted_modules: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; choose from {sorted(VARIANTS)}")
+        if self.timesteps < 1:
+            raise ValueError(f"timesteps must be at least 1, got {self.timesteps}")
+        # Below 1, earlier versions looped on learn(0) forever (and a kill left a 0-byte checkpoint behind).
+        if self.checkpoint_every < 1:
+            raise ValueError(f"checkpoint_every must be at least 1 env step, got {self.checkpoint_every}")
 
     @property
     def stem(self) -> str:
         return f"{self.variant}_s{self.seed}"
 
 
-def build(spec: RunSpec) -> tuple[Any, list[Any], Any]:
-    """Model, callbacks and the curriculum callback of one run, from the zoo config plus the variant's overrides."""
-    from stable_baselines3.common.env_util import make_vec_env
+@dataclass(frozen=True)
+class RunFiles:
+    """The files of one run inside the output folder.
 
-    import relegsim_env  # noqa: F401  (the entry point registers the envs)
-    from sb3_iobc.callbacks import BetaScheduleCallback, CurriculumCallback
+    :param out: the output folder
+    :param stem: ``<variant>_s<seed>``
+    """
 
+    out: Path
+    stem: str
+
+    @property
+    def result(self) -> Path:
+        return self.out / f"{self.stem}.json"
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.out / f"{self.stem}.ckpt.zip"
+
+    @property
+    def previous(self) -> Path:
+        return self.out / f"{self.stem}.ckpt.prev.zip"
+
+    @property
+    def legacy_partial(self) -> Path:
+        """Rows beside the checkpoint, as earlier versions of compare wrote them (read once on resume, then removed)."""
+        return self.out / f"{self.stem}.partial.json"
+
+    def remove_temporaries(self) -> None:
+        """Remove what a killed write left behind (never read: see :mod:`sb3_iobc.app.compare.files`)."""
+        for path in (self.result, self.checkpoint):
+            temporary_path(path).unlink(missing_ok=True)
+
+    def remove_checkpoints(self) -> None:
+        for path in (self.checkpoint, self.previous, self.legacy_partial):
+            path.unlink(missing_ok=True)
+        self.remove_temporaries()
+
+
+# ---------------------------------------------------------------------------------------------- building
+def hyperparameters(spec: RunSpec) -> dict[str, Any]:
+    """The run's checked hyperparameters: the zoo entry, then ``spec.extra``, ``spec.policy_kwargs``, the variant.
+
+    Class names stay names here (rl-zoo's form); :func:`build` resolves them. Cheap: nothing is built, so ``main``
+    checks every run with it before starting any.
+
+    :raise ConfigError: naming the file, entry and key of anything train would reject, or compare cannot honour
+    """
+    from sb3_iobc.callbacks import BetaScheduleCallback
+    from sb3_iobc.tensorboard import DashboardCallback
+
+    trust_modules(*spec.trusted_modules)
     variant = VARIANTS[spec.variant]
-    hp = load_config(default_config_file(variant.algo), spec.env_id, variant.algo)
-    hp = {**hp, **spec.extra}
+    path = Path(spec.config) if spec.config else default_config_file(variant.algo)
+    hp = {**load_config(path, spec.env_id, variant.algo), **spec.extra}
     if spec.policy_kwargs:
         hp["policy_kwargs"] = {**(hp.get("policy_kwargs") or {}), **spec.policy_kwargs}
-    env_kwargs = {**(hp.pop("env_kwargs", None) or {}), **dict(variant.env_kwargs)}
-    env = make_vec_env(spec.env_id, n_envs=int(hp.pop("n_envs", 1)), seed=spec.seed, env_kwargs=env_kwargs)
-    callbacks = []
-    for entry in hp.pop("callback", None) or []:
-        name = next(iter(entry)) if isinstance(entry, dict) else entry
-        kwargs = dict(entry[name] or {}) if isinstance(entry, dict) else {}
-        cls = resolve_name(name, "compare")
-        if cls is BetaScheduleCallback and variant.decay_fraction is not None:
-            kwargs["decay_steps"] = max(1, int(variant.decay_fraction * spec.timesteps))
-        if name.endswith("DashboardCallback"):
-            continue  # images are for people; the comparison records numbers
-        callbacks.append(cls(**kwargs))
-    for key in ("n_timesteps", "normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "monitor_kwargs"):
-        hp.pop(key, None)
+    if variant.env_kwargs:
+        hp["env_kwargs"] = {**(hp.get("env_kwargs") or {}), **dict(variant.env_kwargs)}
     if variant.beta is not None:
         hp["iobc_beta"] = variant.beta
-    if "." in hp["policy"]:
-        hp["policy"] = resolve_name(hp["policy"], "compare")
-    algo_cls = ALGO_NAMES[variant.algo]
-    model = algo_cls(env=env, seed=spec.seed, verbose=0, **hp)
+    hp["n_timesteps"] = spec.timesteps
+    where = f"{path}[{spec.env_id}] with the run's overrides"
+    hp = check_hyperparams(hp, variant.algo, where)
+    _check_env_keys(hp, where)
+    callbacks = []
+    for name, kwargs in _entries(hp.get("callback")):
+        cls = resolve_name(name, f"{where}: callback")
+        if issubclass(cls, DashboardCallback):
+            continue  # images are for people; the comparison records numbers
+        if issubclass(cls, BetaScheduleCallback) and variant.decay_fraction is not None:
+            kwargs = {**kwargs, "decay_steps": _decay_steps(variant, spec)}
+        callbacks.append({name: kwargs})
+    hp["callback"] = callbacks
+    return hp
+
+
+def _decay_steps(variant: Variant, spec: RunSpec) -> int:
+    return max(1, int((variant.decay_fraction or 0.0) * spec.timesteps))
+
+
+def _entries(value: Any) -> list[tuple[Any, dict[str, Any]]]:
+    """rl-zoo's ``Name`` / ``{Name: {kwargs}}`` entries (one or a list) as (name, kwargs) pairs."""
+    entries = value if isinstance(value, list) else [] if value is None else [value]
+    pairs = []
+    for entry in entries:
+        name = next(iter(entry)) if isinstance(entry, dict) else entry
+        pairs.append((name, dict((entry[name] or {}) if isinstance(entry, dict) else {})))
+    return pairs
+
+
+def _parameters(cls: type, *skip: str) -> set[str]:
+    return set(inspect.signature(cls).parameters) - set(skip)
+
+
+def _check_env_keys(hp: dict[str, Any], where: str) -> None:
+    """The zoo keys that shape the env, beyond :func:`check_hyperparams`: values rl-zoo would only fail on later."""
+    normalize = hp.get("normalize", False)
+    if isinstance(normalize, dict):
+        unknown = sorted(set(normalize) - _parameters(VecNormalize, "venv"))
+        if unknown:
+            raise ConfigError(f"{where}: normalize: unknown VecNormalize argument(s) {unknown}")
+    elif not isinstance(normalize, bool):
+        raise ConfigError(f"{where}: normalize must be true, false or a mapping of VecNormalize arguments, got {normalize!r}")
+    monitor_kwargs = hp.get("monitor_kwargs")
+    if monitor_kwargs is not None:
+        if not isinstance(monitor_kwargs, dict):
+            raise ConfigError(f"{where}: monitor_kwargs must be a mapping of Monitor arguments, got {monitor_kwargs!r}")
+        if "filename" in monitor_kwargs:
+            raise ConfigError(f"{where}: monitor_kwargs: 'filename' is not supported (compare writes no Monitor files)")
+        unknown = sorted(set(monitor_kwargs) - _parameters(Monitor, "env", "filename"))
+        if unknown:
+            raise ConfigError(f"{where}: monitor_kwargs: unknown Monitor argument(s) {unknown}")
+
+
+class _ZooEnvironments(CheckedExperimentManager):
+    """The ExperimentManager of ``sb3-iobc train``, used for its hyperparameter preprocessing and env construction only.
+
+    :param spec: the run
+    :param algo: its zoo algorithm name
+    """
+
+    def __init__(self, spec: RunSpec, algo: str) -> None:
+        super().__init__(
+            argparse.Namespace(), algo, spec.env_id, log_folder=spec.out, n_timesteps=spec.timesteps, seed=spec.seed, verbose=0
+        )
+
+    def _maybe_normalize(self, env: VecEnv, eval_env: bool) -> VecEnv:
+        # rl-zoo would first load "<folder of the pretrained agent>/<env id>/vecnormalize.pkl", which without one is a
+        # path relative to the working directory. A compare run never starts from such statistics: a resumed run
+        # restores its own from its checkpoint (see load_checkpoint).
+        return VecNormalize(env, **self.normalize_kwargs) if self.normalize else env
+
+
+def build(spec: RunSpec) -> tuple[Any, list[Any], Any]:
+    """Model, callbacks and the curriculum callback (None without one) of one run, built as ``sb3-iobc train`` builds them.
+
+    :raise ConfigError: see :func:`hyperparameters`
+    """
+    from sb3_iobc.callbacks import CurriculumCallback
+
+    import_env_packages(spec.env_packages)
+    variant = VARIANTS[spec.variant]
+    hp = hyperparameters(spec)
+    where = f"{spec.env_id} config"
+    callbacks = [resolve_name(name, f"{where}: callback")(**kwargs) for name, kwargs in _entries(hp.pop("callback"))]
+    # Names become classes here, through the allow-list, so rl-zoo never imports a name itself; rl-zoo accepts classes.
+    policy = hp.pop("policy")
+    for key in ("env_wrapper", "vec_env_wrapper"):
+        if hp.get(key) is not None:
+            hp[key] = [{resolve_name(name, f"{where}: {key}"): kwargs} for name, kwargs in _entries(hp[key])]
+    manager = _ZooEnvironments(spec, variant.algo)
+    model_kwargs, manager.env_wrapper, _, manager.vec_env_wrapper = manager._preprocess_hyperparams(hp)
+    env = manager.create_envs(manager.n_envs, no_log=True)
+    model_kwargs["policy"] = resolve_name(policy, f"{where}: policy") if "." in policy else policy
+    model = ALGO_NAMES[variant.algo](env=env, seed=spec.seed, verbose=0, **model_kwargs)
     curriculum = next((c for c in callbacks if isinstance(c, CurriculumCallback)), None)
     return model, callbacks, curriculum
 
 
-def _recorder(curriculum: Any, rows: list[dict[str, Any]], started: float) -> Any:
-    from stable_baselines3.common.callbacks import BaseCallback
+# ---------------------------------------------------------------------------------------------- checkpoints
+class _DamagedCheckpoint(Exception):
+    """The file cannot be what :func:`save_checkpoint` wrote (torn, truncated, or rows that disagree with it)."""
 
-    class Recorder(BaseCallback):
-        """One row per rollout: steps, level, win rates, performance index, β."""
 
-        def _on_step(self) -> bool:
-            return True
+def save_checkpoint(model: Any, rows: list[dict[str, Any]], wall_s: float, files: RunFiles) -> None:
+    """Write the model, its rows and its VecNormalize statistics as ONE atomic file; keep the one before it.
 
-        def _on_rollout_end(self) -> None:
-            rows.append(
-                {
-                    "steps": int(self.num_timesteps),
-                    "wall_s": round(time.time() - started, 1),
-                    "max_level": curriculum.max_level if curriculum else None,
-                    "performance_index": curriculum.performance_index() if curriculum else None,
-                    "win_rates": {str(k): v for k, v in (curriculum.win_rates() if curriculum else {}).items()},
-                    "reached_at": dict(curriculum.state["reached_at"]) if curriculum else {},
-                    "beta": float(getattr(self.model, "iobc_beta", 0.0)),
+    :param model: the model, between two rollouts (``rows`` must end at ``model.num_timesteps``)
+    :param rows: every row recorded so far
+    :param wall_s: wall-clock seconds the run has taken so far
+    :param files: the run's files
+    """
+    files.out.mkdir(parents=True, exist_ok=True)
+    state = {"num_timesteps": int(model.num_timesteps), "wall_s": wall_s, "rows": rows}
+    with atomic_file(files.checkpoint, previous=files.previous) as f:
+        model.save(f)
+        with zipfile.ZipFile(f, "a", compression=zipfile.ZIP_DEFLATED) as archive:
+            archive.writestr(STATE_MEMBER, json.dumps(state))
+            vec_normalize = model.get_vec_normalize_env()
+            if vec_normalize is not None:
+                stats = {
+                    "obs_rms": _rms_state(getattr(vec_normalize, "obs_rms", None)),
+                    "ret_rms": _rms_state(vec_normalize.ret_rms),
                 }
-            )
+                archive.writestr(VECNORMALIZE_MEMBER, json.dumps(stats))
+    files.legacy_partial.unlink(missing_ok=True)  # its rows are inside the checkpoint from now on
 
-    return Recorder()
+
+def _check_rows(rows: Any, num_timesteps: int) -> list[dict[str, Any]]:
+    if not isinstance(rows, list) or not rows or not all(isinstance(row, dict) for row in rows):
+        raise _DamagedCheckpoint("no rows")
+    if not all(isinstance(row.get("steps"), int) for row in rows):
+        raise _DamagedCheckpoint("a row without its step count")
+    steps = [r["steps"] for r in rows]
+    if any(b <= a for a, b in itertools.pairwise(steps)):
+        raise _DamagedCheckpoint("rows out of order or duplicated")
+    if steps[-1] != num_timesteps:
+        raise _DamagedCheckpoint(f"rows end at {steps[-1]} steps, the model at {num_timesteps}")
+    return rows
+
+
+def _read_checkpoint(path: Path, legacy_partial: Path) -> tuple[list[dict[str, Any]], float, Any]:
+    """Rows, wall time and VecNormalize statistics (or None) of a checkpoint, checked without building anything."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()  # every member's CRC: a torn file must fail here, not inside torch.load
+            if bad is not None:
+                raise _DamagedCheckpoint(f"member {bad!r} is corrupt")
+            num_timesteps = int(json.loads(archive.read("data"))["num_timesteps"])
+            names = set(archive.namelist())
+            if STATE_MEMBER in names:
+                state = json.loads(archive.read(STATE_MEMBER))
+            else:  # written by an older version: its rows are in <stem>.partial.json, which may lag behind
+                state = json.loads(legacy_partial.read_text())
+            stats = json.loads(archive.read(VECNORMALIZE_MEMBER)) if VECNORMALIZE_MEMBER in names else None
+        return _check_rows(state["rows"], num_timesteps), float(state["wall_s"]), stats
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError, KeyError, TypeError, ValueError) as exc:
+        raise _DamagedCheckpoint(f"{type(exc).__name__}: {exc}") from exc
+
+
+def load_checkpoint(path: Path, model: Any, legacy_partial: Path) -> tuple[Any, list[dict[str, Any]], float]:
+    """The model of a checkpoint (on ``model``'s env), its rows and its wall time so far.
+
+    :param path: a file written by :func:`save_checkpoint` (or an older version's checkpoint)
+    :param model: a freshly built model of the same run: its env is reused
+    :param legacy_partial: the rows file of an older version's checkpoint
+    :raise _DamagedCheckpoint: the file is torn, truncated or inconsistent
+    :raise RuntimeError: the file is intact but SB3 cannot load it (another policy, another version): it is kept
+    """
+    rows, wall_s, stats = _read_checkpoint(path, legacy_partial)
+    try:  # the project's safe loader: nothing in the file is unpickled (SB3's load would)
+        loaded = safe_load(path, env=model.get_env(), device=model.device, algorithm=type(model))
+    except CheckpointError as exc:
+        raise RuntimeError(f"{path}: an intact checkpoint that cannot be loaded ({exc}); move it away to start over") from exc
+    vec_normalize = loaded.get_vec_normalize_env()
+    try:
+        if vec_normalize is None and stats is None:
+            return loaded, rows, wall_s
+        if vec_normalize is None or stats is None:
+            raise ValueError("normalize is on in only one of the config and the checkpoint")
+        restored = _restored_rms(getattr(vec_normalize, "obs_rms", None), stats["obs_rms"])
+        vec_normalize.ret_rms = _restored_rms(vec_normalize.ret_rms, stats["ret_rms"])
+        if restored is not None:
+            vec_normalize.obs_rms = restored
+    except (KeyError, TypeError, ValueError) as exc:
+        message = f"{path}: VecNormalize statistics not restored ({exc}); they start over"
+        warnings.warn(CheckpointWarning(message), stacklevel=2)
+    return loaded, rows, wall_s
+
+
+def _rms_state(rms: Any) -> Any:
+    """RunningMeanStd statistics (one, a dict of them per observation key, or None) as plain JSON (exact floats)."""
+    if rms is None:
+        return None
+    if isinstance(rms, dict):
+        return {key: _rms_state(value) for key, value in rms.items()}
+    return {"mean": np.asarray(rms.mean).tolist(), "var": np.asarray(rms.var).tolist(), "count": float(rms.count)}
+
+
+def _restored_rms(rms: Any, state: Any) -> Any:
+    """New RunningMeanStd object(s) shaped like ``rms`` with the statistics of ``state``; ValueError if they differ."""
+    if rms is None or state is None:
+        if rms is not None or state is not None:
+            raise ValueError("the normalized observation keys changed")
+        return None
+    if isinstance(rms, dict):
+        if not isinstance(state, dict) or set(state) != set(rms):
+            raise ValueError("the normalized observation keys changed")
+        return {key: _restored_rms(value, state[key]) for key, value in rms.items()}
+    shape = np.shape(rms.mean)
+    restored = RunningMeanStd(shape=shape)
+    restored.mean = np.asarray(state["mean"], dtype=np.float64).reshape(shape)
+    restored.var = np.asarray(state["var"], dtype=np.float64).reshape(shape)
+    restored.count = float(state["count"])
+    return restored
+
+
+def _resume(model: Any, files: RunFiles) -> tuple[Any, list[dict[str, Any]], float, Path] | None:
+    """The newest usable checkpoint's model, rows and wall time, and its path; None: start over."""
+    for path in (files.checkpoint, files.previous):
+        if not path.exists():
+            continue
+        try:
+            loaded, rows, wall_s = load_checkpoint(path, model, files.legacy_partial)
+        except _DamagedCheckpoint as exc:
+            fallback = path == files.checkpoint and files.previous.exists()
+            then = "falling back to the previous one" if fallback else "starting over"
+            warnings.warn(CheckpointWarning(f"{path}: not a usable checkpoint ({exc}); removed it, {then}"), stacklevel=2)
+            path.unlink(missing_ok=True)
+            continue
+        return loaded, rows, wall_s, path
+    return None
+
+
+# ---------------------------------------------------------------------------------------------- one run
+class _Recorder(BaseCallback):
+    """One row per rollout (steps, level, win rates, performance index, β) and the checkpoints between rollouts.
+
+    :param files: the run's files
+    :param curriculum: the run's curriculum callback, if any
+    :param rows: the rows so far (appended to)
+    :param started: ``time.time()`` at the run's start, less the time of earlier attempts
+    :param every: env steps between checkpoints
+    """
+
+    def __init__(self, files: RunFiles, curriculum: Any, rows: list[dict[str, Any]], started: float, every: int) -> None:
+        super().__init__()
+        self.files, self.curriculum, self.rows, self.started, self.every = files, curriculum, rows, started, every
+        self.saved_at: int | None = None
+
+    def _on_training_start(self) -> None:
+        self.saved_at = int(self.model.num_timesteps)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_start(self) -> None:
+        # Here the last rollout is both recorded and trained on: the weights and the rows end at the same step.
+        steps = int(self.model.num_timesteps)
+        if self.saved_at is not None and steps - self.saved_at >= self.every:
+            save_checkpoint(self.model, self.rows, time.time() - self.started, self.files)
+            self.saved_at = steps
+
+    def _on_rollout_end(self) -> None:
+        curriculum = self.curriculum
+        self.rows.append(
+            {
+                "steps": int(self.model.num_timesteps),
+                "wall_s": round(time.time() - self.started, 1),
+                "max_level": curriculum.max_level if curriculum else None,
+                "performance_index": curriculum.performance_index() if curriculum else None,
+                "win_rates": {str(k): v for k, v in (curriculum.win_rates() if curriculum else {}).items()},
+                "reached_at": dict(curriculum.state["reached_at"]) if curriculum else {},
+                "beta": float(getattr(self.model, "iobc_beta", 0.0)),
+            }
+        )
+
+
+def _finished(result: Path) -> bool:
+    """Whether ``result`` is a finished run; an empty or unreadable one (torn by an older version) is removed."""
+    if not result.exists():
+        return False
+    try:
+        run = json.loads(result.read_text())
+        if isinstance(run, dict) and isinstance(run.get("rows"), list) and run["rows"]:
+            return True
+    except (OSError, ValueError):
+        pass
+    message = f"{result}: not a finished run (empty or unreadable); removed it, running the run again"
+    warnings.warn(CheckpointWarning(message), stacklevel=2)
+    result.unlink(missing_ok=True)
+    return False
 
 
 def run_one(spec: RunSpec) -> str:
-    """Train one run (resuming from its checkpoint if any); writes ``<out>/<variant>_s<seed>.json``."""
+    """Train one run, resuming from its newest usable checkpoint; writes ``<out>/<variant>_s<seed>.json``.
+
+    :return: a one-line report
+    :raise RuntimeError: if the run's callbacks stopped it before its first rollout ended (there is nothing to
+        record, and no result file is written)
+    """
     import torch as th
 
     th.set_num_threads(1)
-    out = Path(spec.out)
-    out.mkdir(parents=True, exist_ok=True)
-    result, ckpt, partial = out / f"{spec.stem}.json", out / f"{spec.stem}.ckpt.zip", out / f"{spec.stem}.partial.json"
-    if result.exists():
+    files = RunFiles(Path(spec.out), spec.stem)
+    if _finished(files.result):
+        files.remove_checkpoints()  # left by a kill between writing the result and removing them
         return f"{spec.stem}: done already"
     model, callbacks, curriculum = build(spec)
+    files.remove_temporaries()
     rows: list[dict[str, Any]] = []
-    started = time.time()
-    if ckpt.exists() and partial.exists():
-        model = type(model).load(ckpt, env=model.get_env())
-        previous = json.loads(partial.read_text())
-        rows = previous["rows"]
-        started -= previous["wall_s"]
-    recorder = _recorder(curriculum, rows, started)
-    while model.num_timesteps < spec.timesteps:
-        chunk = min(spec.checkpoint_every, spec.timesteps - model.num_timesteps)
-        model.learn(chunk, callback=[*callbacks, recorder], reset_num_timesteps=False)
-        model.save(ckpt)
-        partial.write_text(json.dumps({"rows": rows, "wall_s": time.time() - started}))
+    wall_s, note = 0.0, ""
+    resumed = _resume(model, files)
+    if resumed is not None:
+        model, rows, wall_s, path = resumed
+        note = f", resumed from {path.name} at {model.num_timesteps} steps"
+    started = time.time() - wall_s
+    recorder = _Recorder(files, curriculum, rows, started, spec.checkpoint_every)
+    if model.num_timesteps < spec.timesteps:
+        model.learn(spec.timesteps - model.num_timesteps, callback=[*callbacks, recorder], reset_num_timesteps=False)
+    if not rows:
+        raise RuntimeError(f"{spec.stem}: a callback stopped training before the first rollout ended; nothing to record")
+    if rows[-1]["steps"] != model.num_timesteps:  # a callback ended training mid-rollout, as it would in train
+        note += f", stopped by a callback at {model.num_timesteps} steps"
     variant = VARIANTS[spec.variant]
     payload = {
         "variant": spec.variant,
@@ -182,201 +502,11 @@ def run_one(spec: RunSpec) -> str:
         "env_id": spec.env_id,
         "timesteps": spec.timesteps,
         "policy_kwargs_override": spec.policy_kwargs,
+        "hyperparams_override": spec.extra,
         "wall_s": round(time.time() - started, 1),
         "rows": rows,
     }
-    result.write_text(json.dumps(payload))
-    for path in (ckpt, partial):
-        path.unlink(missing_ok=True)
-    return f"{spec.stem}: {len(rows)} rollouts in {payload['wall_s']} s"
-
-
-# ---------------------------------------------------------------------------------------------- summary
-def load_runs(out: str | Path) -> list[dict[str, Any]]:
-    return [json.loads(p.read_text()) for p in sorted(Path(out).glob("*_s*.json")) if not p.name.endswith(".partial.json")]
-
-
-def tidy_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Long format: one row per (variant, seed, steps, metric, level)."""
-    table = []
-    for run in runs:
-        for row in run["rows"]:
-            base = {"variant": run["variant"], "seed": run["seed"], "steps": row["steps"]}
-            table.append({**base, "metric": "max_level", "level": "", "value": row["max_level"]})
-            table.append({**base, "metric": "performance_index", "level": "", "value": row["performance_index"]})
-            table.append({**base, "metric": "beta", "level": "", "value": row["beta"]})
-            for level, rate in row["win_rates"].items():
-                table.append({**base, "metric": "win_rate", "level": int(level), "value": rate})
-    return table
-
-
-def reached(run: dict[str, Any], level: int) -> int | None:
-    """Env steps at which ``level`` was unlocked in a run (None: never)."""
-    value = run["rows"][-1]["reached_at"].get(str(level)) if run["rows"] else None
-    return None if value is None else int(value)
-
-
-def summarize(out: str | Path, levels: Sequence[int] = tuple(range(1, 13))) -> dict[str, Any]:
-    """Write ``results.csv``, ``summary.json`` and the figures; return the summary."""
-    out = Path(out)
-    runs = load_runs(out)
-    if not runs:
-        raise FileNotFoundError(f"no finished runs in {out}")
-    table = tidy_rows(runs)
-    with open(out / "results.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["variant", "seed", "steps", "metric", "level", "value"])
-        writer.writeheader()
-        writer.writerows(table)
-    summary: dict[str, Any] = {"variants": {}}
-    for name in sorted({r["variant"] for r in runs}):
-        group = [r for r in runs if r["variant"] == name]
-        final = [r["rows"][-1] for r in group if r["rows"]]
-        summary["variants"][name] = {
-            "paper": group[0]["paper"],
-            "seeds": [r["seed"] for r in group],
-            "timesteps": group[0]["timesteps"],
-            "wall_s": [r["wall_s"] for r in group],
-            "final_max_level": [f["max_level"] for f in final],
-            "final_performance_index": [round(f["performance_index"], 4) for f in final],
-            "reached_at": {str(k): [reached(r, k) for r in group] for k in levels},
-            "final_win_rates": {str(k): [f["win_rates"].get(str(k)) for f in final] for k in levels},
-        }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    plot(runs, out)
-    return summary
-
-
-def _series(runs: list[dict[str, Any]], key: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Median-aligned series: (steps grid, values per run on the grid)."""
-    grid = np.array(sorted({row["steps"] for run in runs for row in run["rows"]}))
-    values = []
-    for run in runs:
-        steps = np.array([row["steps"] for row in run["rows"]])
-        vals = np.array([np.nan if key(row) is None else key(row) for row in run["rows"]], dtype=float)
-        values.append(np.interp(grid, steps, vals, left=np.nan, right=vals[-1]))
-    return grid, np.array(values)
-
-
-def plot(runs: list[dict[str, Any]], out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    colors = {"iobc": "tab:blue", "baseline": "tab:green", "iobc_repeating": "tab:purple",
-              "decay_short": "tab:red", "decay_long": "tab:green",
-              "beta_high": "tab:blue", "beta_low": "black"}  # fmt: skip
-    by_variant: dict[str, list[dict[str, Any]]] = {}
-    for run in runs:
-        by_variant.setdefault(run["variant"], []).append(run)
-
-    def band(ax: Any, names: Sequence[str], key: Any, label: str) -> None:
-        for name in names:
-            if name not in by_variant:
-                continue
-            grid, vals = _series(by_variant[name], key)
-            with warnings.catch_warnings():  # a level not played yet by any seed is an all-NaN column: not plotted
-                warnings.simplefilter("ignore", RuntimeWarning)
-                med, lo, hi = np.nanmedian(vals, axis=0), np.nanmin(vals, axis=0), np.nanmax(vals, axis=0)
-            ax.plot(grid, med, color=colors.get(name), label=f"{name} (n={len(vals)})")
-            ax.fill_between(grid, lo, hi, color=colors.get(name), alpha=0.2)
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel(label)
-        ax.legend()
-
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), sharey=True)
-    for ax, level in zip(axes, (1, 2, 3), strict=True):
-        band(ax, ("iobc", "baseline"), lambda row, k=level: row["win_rates"].get(str(k)), f"win rate, level {level}")
-        ax.set_title(f"Level {level} (guided)")
-    fig.suptitle("Fig. 7 at CPU scale: win rate on the guided levels (median, min-max over seeds)")
-    fig.tight_layout()
-    fig.savefig(out / "fig7_guided_levels.png", dpi=110)
-    plt.close(fig)
-
-    for fname, names, title in (
-        ("fig8_performance_index.png", ("iobc", "baseline"), "Fig. 8 at CPU scale: performance index"),
-        ("fig5_decay.png", ("decay_short", "decay_long"), "Fig. 5 at CPU scale: β decay length"),
-        ("fig6_beta.png", ("beta_high", "beta_low"), "Fig. 6 at CPU scale: initial β"),
-    ):
-        if not any(n in by_variant for n in names):
-            continue
-        fig, ax = plt.subplots(figsize=(6, 3.8))
-        band(ax, names, lambda row: row["performance_index"], "performance index")
-        ax.set_title(title)
-        fig.tight_layout()
-        fig.savefig(out / fname, dpi=110)
-        plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(6, 3.8))
-    for name in ("iobc", "baseline"):
-        for n, run in enumerate(by_variant.get(name, [])):
-            levels = sorted(int(k) for k in run["rows"][-1]["reached_at"]) if run["rows"] else []
-            steps = [reached(run, k) for k in levels] + [run["timesteps"]]
-            ax.step(steps, [*levels, levels[-1]] if levels else [], where="post", color=colors[name], alpha=0.8,
-                    label=name if n == 0 else None)  # fmt: skip
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("highest unlocked level")
-    ax.set_title("Fig. 9 at CPU scale: level reached vs steps (each seed)")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "fig9_level_reached.png", dpi=110)
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(6, 3.8))
-    width = 0.38
-    for j, name in enumerate(("iobc", "baseline")):
-        finals = [run["rows"][-1]["win_rates"] for run in by_variant.get(name, []) if run["rows"]]
-        med = [float(np.median([f.get(str(k), 0.0) for f in finals])) if finals else 0.0 for k in range(4, 13)]
-        ax.bar(np.arange(4, 13) + (j - 0.5) * width, med, width, color=colors[name], label=name)
-    ax.set_xlabel("level (unguided)")
-    ax.set_ylabel("final win rate (median; unplayed = 0)")
-    ax.set_title("Fig. 10 at CPU scale: final win rate per unguided level")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "fig10_final_unguided.png", dpi=110)
-    plt.close(fig)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="sb3-iobc compare", description="IOBC vs baseline (and ablations) over seeds")
-    parser.add_argument("--env", default="ReLeGSim-Small-v0", help="env id with entries in both zoo configs")
-    parser.add_argument("--timesteps", type=int, default=40_000, help="env steps per run")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--variants", nargs="+", default=[v.name for v in MAIN], choices=sorted(VARIANTS))
-    parser.add_argument("--ablations", action="store_true", help="also run the decay-length and β ablations")
-    parser.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="parallel processes")
-    parser.add_argument("--out", default="experiments/out", help="folder for runs, table and plots")
-    parser.add_argument("--checkpoint-every", type=int, default=10_000, help="env steps between checkpoints")
-    parser.add_argument("--summary-only", action="store_true", help="only rebuild the table and plots")
-    parser.add_argument("--policy-kwargs", default="{}", metavar="JSON",
-                        help='merged into every run\'s policy_kwargs, e.g. \'{"spatial_head": false}\'')  # fmt: skip
-    args = parser.parse_args(argv)
-    if args.timesteps < 1 or args.workers < 1:
-        parser.error("--timesteps and --workers must be positive")
-    try:
-        policy_kwargs = json.loads(args.policy_kwargs)
-    except json.JSONDecodeError as err:
-        parser.error(f"--policy-kwargs is not JSON: {err}")
-    if not isinstance(policy_kwargs, dict):
-        parser.error(f"--policy-kwargs must be a JSON object, got {args.policy_kwargs!r}")
-    variants = list(dict.fromkeys([*args.variants, *([v.name for v in ABLATIONS] if args.ablations else [])]))
-    specs = [RunSpec(v, s, args.timesteps, args.env, args.out, args.checkpoint_every, policy_kwargs=policy_kwargs)
-             for v in variants for s in args.seeds]  # fmt: skip
-    if not args.summary_only:
-        for spec in specs:  # fail fast on a bad config, before starting processes
-            load_config(default_config_file(VARIANTS[spec.variant].algo), spec.env_id, VARIANTS[spec.variant].algo)
-        if args.workers == 1:
-            for spec in specs:
-                print(run_one(spec), flush=True)
-        else:
-            with ProcessPoolExecutor(max_workers=args.workers) as pool:
-                for message in pool.map(run_one, specs):
-                    print(message, flush=True)
-    summary = summarize(args.out)
-    print(json.dumps({k: {"final_max_level": v["final_max_level"], "reached_at_4": v["reached_at"]["4"]}
-                      for k, v in summary["variants"].items()}, indent=1))  # fmt: skip
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    files.out.mkdir(parents=True, exist_ok=True)
+    write_text(files.result, json.dumps(payload, default=str))  # an override that is no JSON must not lose the run
+    files.remove_checkpoints()
+    return f"{spec.stem}: {len(rows)} rollouts in {payload['wall_s']} s{note}"

@@ -1,0 +1,58 @@
+"""The arms of ``sb3-iobc compare``: IOBC, the unguided baseline, the paper's ablations and our extra arms.
+
+Pure data (no torch, no env): each arm names its zoo algorithm and the few overrides that make it what it is. β
+decays are fractions of the run's budget, keeping the paper's ratios at CPU scale (Fig. 5: 100 M vs 300 M decay
+steps → 1 : 3; Fig. 6: β = 1 vs β = 4 with the same decay).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One arm of the comparison.
+
+    :param name: file-name-safe name
+    :param algo: zoo algorithm name
+    :param beta: β override (None: the config's)
+    :param decay_fraction: β decay length as a share of the run's budget (None: the config's ``decay_steps``)
+    :param paper: what it stands for in the paper
+    :param env_kwargs: extra env arguments (e.g. other guides)
+    """
+
+    name: str
+    algo: str
+    beta: float | None = None
+    decay_fraction: float | None = None
+    paper: str = ""
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
+
+
+MAIN = (
+    Variant("iobc", "iobc_ppo_lstm", decay_fraction=0.5, paper="IOBC, β = 2 decayed over 40 M steps (Fig. 7-10, blue)"),
+    Variant("baseline", "ppo_lstm", paper="RL without guidance (Fig. 7-10, green)"),
+)
+ABLATIONS = (
+    Variant("decay_short", "iobc_ppo_lstm", beta=2.0, decay_fraction=0.25, paper="β = 2, 100 M decay steps (Fig. 5, red)"),
+    Variant("decay_long", "iobc_ppo_lstm", beta=2.0, decay_fraction=0.75, paper="β = 2, 300 M decay steps (Fig. 5, green)"),
+    Variant("beta_high", "iobc_ppo_lstm", beta=4.0, decay_fraction=0.25, paper="β = 4, 20 M decay steps (Fig. 6, blue)"),
+    Variant("beta_low", "iobc_ppo_lstm", beta=1.0, decay_fraction=0.25, paper="β = 1, 20 M decay steps (Fig. 6, black)"),
+)
+REPEATING_GUIDES = {
+    1: "rule_agents:RepeatingMoveToPositionAgent",
+    2: "rule_agents:RepeatingMoveToPositionAgent",
+    3: "rule_agents:RepeatingFlankingAttackAgent",
+}
+EXTRA = (
+    Variant("iobc_repeating", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", REPEATING_GUIDES),),
+            paper="IOBC as above, with guides that re-issue their orders every step (not in the paper)"),
+    Variant("beta_small", "iobc_ppo_lstm", beta=0.25, decay_fraction=0.5,
+            paper="IOBC with beta = 0.25 decayed over half the budget (not in the paper)"),
+    Variant("beta_half", "iobc_ppo_lstm", beta=0.5, decay_fraction=0.5,
+            paper="IOBC with beta = 0.5 decayed over half the budget (not in the paper)"),
+)  # fmt: skip
+VARIANTS: dict[str, Variant] = {v.name: v for v in MAIN + ABLATIONS + EXTRA}
+"""Every arm by name: what ``--variants`` accepts."""
