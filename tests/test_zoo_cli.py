@@ -5,7 +5,6 @@ from __future__ import annotations
 import glob
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 
@@ -121,30 +120,3 @@ def test_cli_evaluate_watch_and_errors(tmp_path: Path, capsys: pytest.CaptureFix
     assert cli(["evaluate", str(tmp_path / "missing.zip")]) == 2
     with pytest.raises(SystemExit):
         cli(["train", "--algo", "dqn"])
-
-
-def test_compare_smoke_produces_table_and_plots(tmp_path: Path) -> None:
-    """CI-sized: two seeds, a tiny budget, real runs, the table and every figure."""
-    out = tmp_path / "cmp"
-    args = ["--timesteps", "256", "--seeds", "0", "1", "--workers", "2", "--checkpoint-every", "128", "--out", str(out)]
-    assert cli(["compare", *args]) == 0
-    rows = (out / "results.csv").read_text().splitlines()
-    assert rows[0] == "variant,seed,steps,metric,level,value" and len(rows) > 10
-    assert {line.split(",")[0] for line in rows[1:]} == {"iobc", "baseline"}
-    for fig in ("fig7_guided_levels", "fig8_performance_index", "fig9_level_reached", "fig10_final_unguided"):
-        assert (out / f"{fig}.png").stat().st_size > 5000
-    summary = __import__("json").loads((out / "summary.json").read_text())
-    assert sorted(summary["variants"]["iobc"]["seeds"]) == [0, 1]
-    assert np.all(np.array(summary["variants"]["iobc"]["final_max_level"]) >= 1)
-    assert cli(["compare", *args]) == 0  # resumable: finished runs are skipped, the summary is rebuilt
-
-
-def test_compare_policy_kwargs_reach_the_policy() -> None:
-    from sb3_iobc.app.compare import RunSpec, build
-
-    spec = RunSpec("iobc", 0, 256, "ReLeGSim-Small-v0", "unused", policy_kwargs={"spatial_head": False})
-    model, _callbacks, _curriculum = build(spec)
-    assert model.policy.decoder.spatial is None
-    assert model.policy.lstm_actor.hidden_size == 64  # the config's own policy_kwargs are kept beside the override
-    default, _, _ = build(RunSpec("iobc", 0, 256, "ReLeGSim-Small-v0", "unused"))
-    assert default.policy.decoder.spatial is not None

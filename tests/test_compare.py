@@ -1,0 +1,424 @@
+"""``sb3-iobc compare``: table and plots, models built as train builds them, and nothing lost to kills or torn files."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from sb3_iobc.app import compare
+from sb3_iobc.app.cli import main as cli
+from sb3_iobc.app.compare import CheckpointWarning, RunSpec, build, run_one, summarize
+from sb3_iobc.app.compare import runner as runner_module
+from sb3_iobc.app.compare.runner import STATE_MEMBER, RunFiles, hyperparameters, load_checkpoint, save_checkpoint
+from sb3_iobc.app.compare.summary import load_runs, write_table
+from sb3_iobc.app.zoo import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = "ReLeGSim-Small-v0"
+# Rollouts of 32 env steps and one epoch: every test here trains a few rollouts only.
+SMALL = ["n_envs:1", "n_steps:32", "batch_size:32", "n_epochs:1"]
+SMALL_HP: dict[str, Any] = {"n_envs": 1, "n_steps": 32, "batch_size": 32, "n_epochs": 1}
+
+
+def _steps(result: Path) -> list[int]:
+    return [row["steps"] for row in json.loads(result.read_text())["rows"]]
+
+
+def _leftovers(out: Path) -> list[str]:
+    return sorted(p.name for p in out.iterdir() if p.name.endswith((".tmp", ".ckpt.zip", ".prev.zip", ".partial.json")))
+
+
+# ---------------------------------------------------------------------------------------------- the command
+def test_compare_smoke_produces_table_and_plots(tmp_path: Path) -> None:
+    """CI-sized: two seeds, a tiny budget, real runs, the table and every figure."""
+    out = tmp_path / "cmp"
+    args = ["--timesteps", "64", "--seeds", "0", "1", "--workers", "2", "--checkpoint-every", "32", "--out", str(out)]
+    assert cli(["compare", *args, "--hyperparams", *SMALL]) == 0
+    rows = (out / "results.csv").read_text().splitlines()
+    assert rows[0] == "variant,seed,steps,metric,level,value" and len(rows) > 10
+    assert {line.split(",")[0] for line in rows[1:]} == {"iobc", "baseline"}
+    for fig in ("fig7_guided_levels", "fig8_performance_index", "fig9_level_reached", "fig10_final_unguided"):
+        assert (out / f"{fig}.png").stat().st_size > 5000
+    summary = json.loads((out / "summary.json").read_text())
+    assert sorted(summary["variants"]["iobc"]["seeds"]) == [0, 1]
+    assert np.all(np.array(summary["variants"]["iobc"]["final_max_level"]) >= 1)
+    assert _leftovers(out) == []  # checkpoints are removed once a run is finished
+    assert cli(["compare", *args]) == 0  # resumable: finished runs are skipped, the summary is rebuilt
+
+
+def test_compare_policy_kwargs_reach_the_policy() -> None:
+    spec = RunSpec("iobc", 0, 256, ENV, "unused", policy_kwargs={"spatial_head": False})
+    model, _callbacks, _curriculum = build(spec)
+    assert model.policy.decoder.spatial is None
+    assert model.policy.lstm_actor.hidden_size == 64  # the config's own policy_kwargs are kept beside the override
+    default, _, _ = build(RunSpec("iobc", 0, 256, ENV, "unused"))
+    assert default.policy.decoder.spatial is not None
+
+
+@pytest.mark.parametrize("value", ["0", "-5"])
+def test_checkpoint_every_must_be_positive(value: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # --summary-only: a build without the check must fail this test, not loop on learn(0) forever.
+    with pytest.raises(SystemExit) as exc:
+        compare.main(["--checkpoint-every", value, "--out", str(tmp_path), "--summary-only"])
+    assert exc.value.code == 2
+    assert "--checkpoint-every" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="checkpoint_every"):
+        RunSpec("iobc", 0, 64, ENV, str(tmp_path), checkpoint_every=int(value))
+
+
+def test_a_failed_run_does_not_stop_the_others(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A run that raises is reported (exit code 1); the other runs still run and are summarized."""
+
+    def fake_run_one(spec: RunSpec) -> str:
+        if spec.seed == 1:
+            raise RuntimeError("boom")
+        row = {"steps": 32, "max_level": 1, "performance_index": 0.0, "win_rates": {}, "reached_at": {"1": 0}, "beta": 2.0}
+        run = {"variant": spec.variant, "paper": "", "seed": spec.seed, "timesteps": 32, "wall_s": 1.0, "rows": [row]}
+        (Path(spec.out) / f"{spec.stem}.json").write_text(json.dumps(run))
+        return "ok"
+
+    monkeypatch.setattr(compare, "run_one", fake_run_one)
+    args = ["--variants", "iobc", "--seeds", "0", "1", "--workers", "1", "--timesteps", "32", "--out", str(tmp_path)]
+    assert compare.main(args) == 1
+    assert json.loads((tmp_path / "summary.json").read_text())["variants"]["iobc"]["seeds"] == [0]
+
+
+# ---------------------------------------------------------------------------------------------- the zoo keys
+def _vec_wrappers(env: Any) -> list[Any]:
+    chain = [env]
+    while hasattr(chain[-1], "venv"):
+        chain.append(chain[-1].venv)
+    return chain
+
+
+def _env_wrappers(env: Any) -> list[Any]:
+    chain = [_vec_wrappers(env)[-1].envs[0]]
+    while hasattr(chain[-1], "env"):
+        chain.append(chain[-1].env)
+    return chain
+
+
+def _check_normalize_true(model: Any) -> None:
+    vec_normalize = model.get_vec_normalize_env()
+    assert vec_normalize.norm_obs and vec_normalize.norm_reward
+    assert vec_normalize.gamma == model.gamma == 0.99  # rl-zoo normalizes returns with the algorithm's γ
+
+
+def _check_normalize_kwargs(model: Any) -> None:
+    vec_normalize = model.get_vec_normalize_env()
+    assert vec_normalize.norm_obs_keys == ["vector"] and not vec_normalize.norm_reward
+    assert vec_normalize.gamma == 0.99
+
+
+def _check_no_normalize(model: Any) -> None:
+    assert model.get_vec_normalize_env() is None
+
+
+def _check_env_wrapper(model: Any) -> None:
+    outer, monitor = _env_wrappers(model.get_env())[:2]
+    # rl_zoo3 replaces gymnasium.wrappers.TimeLimit by its PatchedTimeLimit on import (in train too).
+    assert type(outer).__name__.endswith("TimeLimit") and outer._max_episode_steps == 7
+    assert type(monitor).__name__ == "Monitor"  # wrappers go around the Monitor, as in rl-zoo's make_vec_env
+
+
+def _check_vec_env_wrapper(model: Any) -> None:
+    frame_stack = _vec_wrappers(model.get_env())[0]
+    assert type(frame_stack).__name__ == "VecFrameStack" and frame_stack.stacked_obs.n_stack == 2
+
+
+def _check_frame_stack(model: Any) -> None:
+    _check_vec_env_wrapper(model)
+    assert model.observation_space["vector"].shape == (2 * 191,)
+
+
+def _check_monitor_kwargs(model: Any) -> None:
+    monitor = next(w for w in _env_wrappers(model.get_env()) if type(w).__name__ == "Monitor")
+    assert tuple(monitor.info_keywords) == ("level", "is_success")
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "check"),
+    [
+        ("normalize", True, _check_normalize_true),
+        ("normalize", {"norm_obs_keys": ["vector"], "norm_reward": False}, _check_normalize_kwargs),
+        ("normalize", False, _check_no_normalize),
+        ("env_wrapper", [{"gymnasium.wrappers.TimeLimit": {"max_episode_steps": 7}}], _check_env_wrapper),
+        ("vec_env_wrapper", [{"stable_baselines3.common.vec_env.VecFrameStack": {"n_stack": 2}}], _check_vec_env_wrapper),
+        ("frame_stack", 2, _check_frame_stack),
+        ("monitor_kwargs", {"info_keywords": ["level", "is_success"]}, _check_monitor_kwargs),
+    ],
+)
+def test_zoo_env_keys_mean_what_they_mean_in_train(key: str, value: Any, check: Callable[[Any], None]) -> None:
+    """Each key shapes the env as rl-zoo's ExperimentManager (``sb3-iobc train``) does; earlier builds dropped them."""
+    model, _, _ = build(RunSpec("baseline", 0, 64, ENV, "unused", extra={**SMALL_HP, key: value}))
+    check(model)
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("normalize", "dict(norm_obs=False)"),  # rl-zoo would eval it
+        ("normalize", {"norm_everything": True}),
+        ("normalize", 3),
+        ("env_wrapper", "os.system"),
+        ("vec_env_wrapper", "stable_baselines3.common.vec_env.VecCheckNan"),  # a real wrapper, not allow-listed
+        ("frame_stack", 0),
+        ("monitor_kwargs", {"info_keyword": ["level"]}),
+        ("monitor_kwargs", {"filename": "monitor.csv"}),
+        ("monitor_kwargs", "dict(info_keywords=('level',))"),
+    ],
+)
+def test_zoo_env_keys_that_cannot_be_honoured_are_config_errors(key: str, value: Any) -> None:
+    with pytest.raises(ConfigError, match=key):
+        hyperparameters(RunSpec("baseline", 0, 64, ENV, "unused", extra={key: value}))
+
+
+def test_a_bad_override_fails_before_any_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert compare.main(["--hyperparams", "normalize:3", "--timesteps", "32", "--out", str(tmp_path / "o")]) == 2
+    assert "normalize" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+# ---------------------------------------------------------------------------------------------- checkpoints
+class _Killed(Exception):
+    """Stands for a kill right after a checkpoint."""
+
+
+def _crash_after_saves(monkeypatch: pytest.MonkeyPatch, n: int) -> None:
+    """The next run raises right after its ``n``-th checkpoint (later runs are not affected)."""
+    calls = [0]
+
+    def save_then_crash(*args: Any, **kwargs: Any) -> None:
+        save_checkpoint(*args, **kwargs)
+        calls[0] += 1
+        if calls[0] == n:
+            raise _Killed
+
+    monkeypatch.setattr(runner_module, "save_checkpoint", save_then_crash)
+
+
+def _state(checkpoint: Path) -> tuple[int, list[int]]:
+    """A checkpoint's model step count and the steps of the rows saved with it."""
+    with zipfile.ZipFile(checkpoint) as archive:
+        num_timesteps = json.loads(archive.read("data"))["num_timesteps"]
+        rows = json.loads(archive.read(STATE_MEMBER))["rows"]
+    return num_timesteps, [row["steps"] for row in rows]
+
+
+def test_a_torn_checkpoint_falls_back_to_the_previous_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    spec = RunSpec("baseline", 0, 160, ENV, str(tmp_path), checkpoint_every=32, extra=SMALL_HP)
+    files = RunFiles(tmp_path, spec.stem)
+    _crash_after_saves(monkeypatch, 3)
+    with pytest.raises(_Killed):
+        run_one(spec)
+    # Rows live inside the checkpoint: they end exactly at its model's step count, in the newest and the kept one.
+    assert _state(files.checkpoint) == (96, [32, 64, 96])
+    assert _state(files.previous) == (64, [32, 64])
+    with open(files.checkpoint, "r+b") as f:  # a torn write
+        f.truncate(files.checkpoint.stat().st_size // 2)
+    with pytest.warns(CheckpointWarning, match="falling back to the previous one"):
+        message = run_one(spec)
+    assert "resumed from baseline_s0.ckpt.prev.zip at 64 steps" in message
+    assert _steps(files.result) == [32, 64, 96, 128, 160]  # no row lost, none twice
+    assert _leftovers(tmp_path) == []
+
+
+def test_rows_behind_their_checkpoint_are_never_resumed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """An earlier version's checkpoint, its rows file one rollout behind (a kill between the two writes): start over.
+
+    Resuming would lose the row at 64 steps; a model without its rows is no checkpoint.
+    """
+    spec = RunSpec("baseline", 0, 96, ENV, str(tmp_path), checkpoint_every=32, extra=SMALL_HP)
+    files = RunFiles(tmp_path, spec.stem)
+    _crash_after_saves(monkeypatch, 2)
+    with pytest.raises(_Killed):
+        run_one(spec)
+    with zipfile.ZipFile(files.checkpoint) as archive:
+        members = {name: archive.read(name) for name in archive.namelist() if name != STATE_MEMBER}
+        rows = json.loads(archive.read(STATE_MEMBER))["rows"]
+    with zipfile.ZipFile(files.checkpoint, "w") as archive:  # the old layout: model only, rows beside it
+        for name, data in members.items():
+            archive.writestr(name, data)
+    files.legacy_partial.write_text(json.dumps({"rows": rows[:-1], "wall_s": 1.0}))
+    files.previous.unlink()
+    with pytest.warns(CheckpointWarning, match="rows end at 32 steps, the model at 64.*starting over"):
+        run_one(spec)
+    assert _steps(files.result) == [32, 64, 96]
+    assert _leftovers(tmp_path) == []
+
+
+def test_vecnormalize_statistics_survive_a_checkpoint(tmp_path: Path) -> None:
+    spec = RunSpec("baseline", 0, 64, ENV, str(tmp_path), extra={**SMALL_HP, "normalize": {"norm_obs_keys": ["vector"]}})
+    model, callbacks, _ = build(spec)
+    model.learn(32, callback=callbacks)
+    files = RunFiles(tmp_path, spec.stem)
+    save_checkpoint(model, [{"steps": model.num_timesteps}], 1.0, files)
+    loaded, rows, _ = load_checkpoint(files.checkpoint, build(spec)[0], files.legacy_partial)
+    saved, restored = model.get_vec_normalize_env().obs_rms["vector"], loaded.get_vec_normalize_env().obs_rms["vector"]
+    assert restored.count == saved.count > 1 and np.array_equal(restored.mean, saved.mean)
+    assert np.array_equal(restored.var, saved.var)  # exact: the statistics travel as JSON floats, not rounded
+    assert loaded.get_vec_normalize_env().ret_rms.count == model.get_vec_normalize_env().ret_rms.count
+    assert rows == [{"steps": 32}] and loaded.num_timesteps == 32
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _wait_for(proc: subprocess.Popen[bytes], condition: Callable[[], bool], timeout: float = 240.0) -> bool:
+    """Poll ``condition`` every millisecond or two; False if the process ended first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        if proc.poll() is not None:
+            return False
+        time.sleep(0.001)
+    proc.kill()
+    raise AssertionError(f"timed out after {timeout} s")
+
+
+def _signature(path: Path) -> tuple[int, int] | None:
+    try:
+        stat = path.stat()
+    except FileNotFoundError:
+        return None
+    return stat.st_mtime_ns, stat.st_size
+
+
+def test_killed_runs_resume_to_the_same_rows(tmp_path: Path) -> None:
+    """SIGKILL a real ``python -m sb3_iobc.app.compare`` three times, tear its checkpoint, rerun until it finishes:
+    the results table has exactly the rows of an uninterrupted run of the same seed.
+
+    Kills: (1) at a random moment after the first checkpoint, (2) while a checkpoint is being written (its
+    temporary file exists), (3) right after a new checkpoint, which is then truncated at a random length (a torn
+    write) so the last attempt must fall back to the previous checkpoint.
+
+    What must be identical, and what not: SB3 does not save RNG states nor the envs' episodes, and a resumed run
+    resets its envs, so its values after a resume differ from the uninterrupted run's. What must not differ: the
+    set of ``steps`` (one row per rollout, no duplicate, no gap) with the level column of every per-step metric, and
+    the β column exactly (β is a function of the step count alone). Win-rate rows exist only for levels with
+    finished episodes, which depends on the episodes played, so for them only the steps are checked.
+    """
+    seed = int(os.environ.get("COMPARE_KILL_SEED", random.randrange(2**32)))
+    rng = random.Random(seed)
+    why = f"(COMPARE_KILL_SEED={seed})"
+    args = ["--timesteps", "256", "--seeds", "0", "--variants", "iobc", "--checkpoint-every", "64", "--workers", "1"]
+    args += ["--hyperparams", *SMALL]
+    out, reference = tmp_path / "killed", tmp_path / "reference"
+    files = RunFiles(out, "iobc_s0")
+    tmp_checkpoint = files.checkpoint.with_name(files.checkpoint.name + ".tmp")
+    env = {**os.environ, "MPLBACKEND": "Agg", "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+
+    procs: list[subprocess.Popen[bytes]] = []
+
+    def start(attempt: int) -> subprocess.Popen[bytes]:
+        cmd = [sys.executable, "-m", "sb3_iobc.app.compare", *args, "--out", str(out)]
+        with open(tmp_path / f"attempt{attempt}.log", "wb") as log:  # the child keeps its own handle
+            procs.append(subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
+        return procs[-1]
+
+    def kill(proc: subprocess.Popen[bytes]) -> None:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+        proc.wait()
+
+    try:
+        proc = start(1)
+        if _wait_for(proc, files.checkpoint.exists):
+            time.sleep(rng.uniform(0.0, 0.5))
+        kill(proc)
+
+        proc = start(2)
+        _wait_for(proc, tmp_checkpoint.exists)
+        kill(proc)
+
+        proc = start(3)
+        before = _signature(files.checkpoint)
+        _wait_for(proc, lambda: _signature(files.checkpoint) not in (before, None))
+        kill(proc)
+        if files.checkpoint.exists():
+            with open(files.checkpoint, "r+b") as f:
+                f.truncate(rng.randrange(1, files.checkpoint.stat().st_size))
+        tmp_checkpoint.write_bytes(b"torn")
+
+        proc = start(4)
+        assert proc.wait(timeout=300) == 0, (tmp_path / "attempt4.log").read_text() + why
+    finally:
+        for proc in procs:
+            kill(proc)
+    log = (tmp_path / "attempt4.log").read_text()
+    assert "not a usable checkpoint" in log, log + why
+
+    # The same run in this process, never interrupted (and without figures: only the table is compared).
+    run_one(RunSpec("iobc", 0, 256, ENV, str(reference), checkpoint_every=64, extra=SMALL_HP))
+    write_table(load_runs(reference), reference / "results.csv")
+    killed, uninterrupted = _read_csv(out / "results.csv"), _read_csv(reference / "results.csv")
+    for metric in ("max_level", "performance_index", "beta"):
+        keys = [(r["variant"], r["seed"], int(r["steps"]), r["level"]) for r in killed if r["metric"] == metric]
+        assert len(keys) == len(set(keys)), f"{metric}: duplicated rows {why}"
+        assert keys == [(r["variant"], r["seed"], int(r["steps"]), r["level"]) for r in uninterrupted if r["metric"] == metric]
+        assert [k[2] for k in keys] == list(range(32, 257, 32)), why
+    beta = [(r["steps"], r["value"]) for r in killed if r["metric"] == "beta"]
+    assert beta == [(r["steps"], r["value"]) for r in uninterrupted if r["metric"] == "beta"], why
+    win_rates = [(int(r["steps"]), r["level"]) for r in killed if r["metric"] == "win_rate"]
+    assert len(win_rates) == len(set(win_rates)) and {s for s, _ in win_rates} <= set(range(32, 257, 32)), why
+    assert _leftovers(out) == [], why
+
+
+# ---------------------------------------------------------------------------------------------- no empty files
+def test_a_run_stopped_before_its_first_rollout_writes_nothing(tmp_path: Path) -> None:
+    """Earlier builds looped on learn() and then wrote a result without rows."""
+    stop = {"stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes": {"max_episodes": 1}}
+    short = {"gymnasium.wrappers.TimeLimit": {"max_episode_steps": 4}}  # the first episode ends inside the first rollout
+    extra = {**SMALL_HP, "callback": [stop], "env_wrapper": [short]}
+    out = tmp_path / "out"
+    with pytest.raises(RuntimeError, match="nothing to record"):
+        run_one(RunSpec("baseline", 0, 64, ENV, str(out), checkpoint_every=32, extra=extra))
+    assert not out.exists() or list(out.iterdir()) == []
+
+
+def test_a_torn_result_is_run_again_and_never_summarized(tmp_path: Path) -> None:
+    (tmp_path / "baseline_s0.json").write_text("")  # a kill in the middle of an earlier version's final write
+    (tmp_path / "baseline_s1.json").write_text(json.dumps({"variant": "baseline", "seed": 1, "rows": []}))
+    with pytest.warns(CheckpointWarning, match="not a finished run"):
+        run_one(RunSpec("baseline", 0, 32, ENV, str(tmp_path), extra=SMALL_HP))
+    assert _steps(tmp_path / "baseline_s0.json") == [32]
+    with pytest.warns(UserWarning, match="baseline_s1.json: skipped"):
+        summary = summarize(tmp_path)
+    assert summary["variants"]["baseline"]["seeds"] == [0]
+
+
+def test_a_failing_figure_leaves_no_partial_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from matplotlib.figure import Figure
+
+    row = {"steps": 32, "max_level": 1, "performance_index": 0.1, "win_rates": {"1": 0.5}, "reached_at": {"1": 0}, "beta": 1.0}
+    run = {"variant": "iobc", "paper": "", "seed": 0, "timesteps": 32, "wall_s": 1.0, "rows": [row]}
+    (tmp_path / "iobc_s0.json").write_text(json.dumps(run))
+
+    def savefig_then_fail(self: Any, fname: Any, *args: Any, **kwargs: Any) -> None:
+        if isinstance(fname, str | Path):
+            Path(fname).write_bytes(b"\x89PNG half")
+        else:
+            fname.write(b"\x89PNG half")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(Figure, "savefig", savefig_then_fail)
+    with pytest.raises(OSError, match="disk full"):
+        summarize(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["iobc_s0.json", "results.csv", "summary.json"]
+    assert json.loads((tmp_path / "summary.json").read_text())["variants"]["iobc"]["seeds"] == [0]
