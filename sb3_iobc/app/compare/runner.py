@@ -17,8 +17,8 @@ statistics. It is one file written atomically (:mod:`sb3_iobc.app.compare.files`
 behind or ahead of the weights, and the one before it is kept as ``<stem>.ckpt.prev.zip``. On resume the newest
 usable checkpoint wins: a damaged one is reported (:class:`CheckpointWarning`), removed, and the previous one is used;
 with neither the run starts over. Loading goes through :func:`sb3_iobc.common.safe_load.safe_load` and the extra
-members are plain JSON, so nothing in a checkpoint is unpickled. The finished run is ``<stem>.json`` (atomic too); its checkpoints are then removed.
-A run that records no rollout writes no result file.
+members are plain JSON, so nothing in a checkpoint is unpickled. The finished run is ``<stem>.json`` (atomic too);
+its checkpoints are then removed. A run that records no rollout writes no result file.
 """
 
 from __future__ import annotations
@@ -160,7 +160,7 @@ def hyperparameters(spec: RunSpec) -> dict[str, Any]:
     from sb3_iobc.callbacks import BetaScheduleCallback
     from sb3_iobc.tensorboard import DashboardCallback
 
-    trust_modules(*spec.trusted_modules)
+    trust_modules(*spec.trusted_modules, *spec.env_packages)  # as import_env_packages will, before build imports them
     variant = VARIANTS[spec.variant]
     path = Path(spec.config) if spec.config else default_config_file(variant.algo)
     hp = {**load_config(path, spec.env_id, variant.algo), **spec.extra}
