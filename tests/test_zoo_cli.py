@@ -9,11 +9,11 @@ import pytest
 import yaml
 
 from sb3_iobc import IOBCRecurrentPPO
-from sb3_iobc.callbacks import beta_at
 from sb3_iobc.app.cli import main as cli
 from sb3_iobc.app.enjoy import main as enjoy
 from sb3_iobc.app.train import main as zoo_train
 from sb3_iobc.app.zoo import CONFIG_DIR, ConfigError, load_config, load_saved_yaml
+from sb3_iobc.callbacks import beta_at
 
 ENTRIES = [
     (algo, env_id)

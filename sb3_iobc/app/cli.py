@@ -88,9 +88,9 @@ def same_space(a: Any, b: Any) -> bool:
     kind = next((k for k in kinds if isinstance(a, k)), type(a))
     if not isinstance(b, kind) or a.shape != b.shape or a.dtype != b.dtype:
         return False
-    if isinstance(a, spaces.Discrete):
+    if isinstance(a, spaces.Discrete) and isinstance(b, spaces.Discrete):
         return int(a.n) == int(b.n) and int(a.start) == int(b.start)
-    if isinstance(a, spaces.MultiDiscrete):
+    if isinstance(a, spaces.MultiDiscrete) and isinstance(b, spaces.MultiDiscrete):
         return bool(np.array_equal(a.nvec, b.nvec))
     return True
 
@@ -115,7 +115,7 @@ def curriculum_levels(env: Any, asked: Sequence[str] | None, option: str) -> lis
     n = int(base.num_levels)
     if list(asked) == ["all"]:
         return list(range(1, n + 1))
-    levels = []
+    levels: list[int | None] = []
     for value in asked:
         try:
             level = int(value)
@@ -205,7 +205,7 @@ def evaluate_model(
     for level in levels:
         env = Monitor(make_env(env_id, env_kwargs))
         set_level(env, level)
-        vec_env = DummyVecEnv([lambda env=env: env])
+        vec_env = DummyVecEnv([lambda env=env: env])  # type: ignore[misc]  # a default argument binds this level's env
         vec_env.seed(seed)
         outcomes: list[bool] = []
 
@@ -216,6 +216,7 @@ def evaluate_model(
         returns, lengths = evaluate_policy(
             model, vec_env, n_eval_episodes=episodes, deterministic=deterministic, return_episode_rewards=True, callback=count
         )
+        assert isinstance(returns, list) and isinstance(lengths, list)  # return_episode_rewards=True
         vec_env.close()
         rows.append(
             {
@@ -269,7 +270,7 @@ def check_video_output(out: str, fps: int) -> Path:
     return path
 
 
-def write_video(path: Path, frames: list[np.ndarray], fps: int) -> None:
+def write_video(path: Path, frames: list[Any], fps: int) -> None:
     """GIF (pillow) or MP4 (ffmpeg, through imageio-ffmpeg's own binary)."""
     import imageio.v2 as imageio
 
