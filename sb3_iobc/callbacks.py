@@ -387,7 +387,7 @@ class CurriculumCallback(BaseCallback):
             if self.verbose:
                 print(
                     f"Curriculum: level {top} won {wins} of its last {n} episodes (win rate >= "
-                    f"{self.promotion_threshold:.0%} at {self.confidence:.0%} confidence), "
+                    f"{self.promotion_threshold:.0%} at {self.confidence:.1%} confidence), "
                     f"unlocking level {top + 1} at {self.num_timesteps} steps"
                 )
             self._apply()

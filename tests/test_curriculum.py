@@ -210,5 +210,5 @@ def test_relegsim_promotes_with_iobc_on_a_ci_budget() -> None:
     model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, n_steps=64, batch_size=128, n_epochs=4, learning_rate=1e-3,
                              iobc_beta=2.0, seed=0, policy_kwargs={"lstm_hidden_size": 64, "net_arch": [64]})  # fmt: skip
     cb = CurriculumCallback(initial_levels=1, window=50, min_episodes=20)
-    model.learn(3500, callback=cb)  # promoted at ~2000 steps when measured
+    model.learn(3500, callback=cb)  # with the Wilson rule: level 2 at 888 steps, level 3 at 1 324 when measured
     assert cb.max_level >= 2, cb.win_rates()
