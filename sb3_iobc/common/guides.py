@@ -71,7 +71,7 @@ def as_action_space_element(action: Any, space: spaces.Space) -> np.ndarray | No
     complex or non-finite numbers, the wrong number of entries, non-integers for Discrete/MultiDiscrete/MultiBinary,
     values outside ``Discrete(n, start)``, ``MultiDiscrete(nvec, start)``, ``{0, 1}`` or a Box's bounds. A
     Discrete action comes back as a 0-d array; any action of the right size is reshaped to the space's shape.
-    Spaces other than these four use ``space.contains``.
+    Other spaces (RecurrentPPO trains on none) get ``space.contains`` of the action as a numeric array.
 
     :param action: the guide's answer (a number, a sequence, an array)
     :param space: the env's action space
