@@ -16,8 +16,7 @@ import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from sb3_iobc import BetaScheduleCallback, IOBCRecurrentPPO
-from sb3_iobc.common.guides import GuideWrapper
+from sb3_iobc import BetaScheduleCallback, GuideWrapper, IOBCRecurrentPPO
 
 
 def lean_guide(obs: np.ndarray, info: dict[str, Any]) -> int:

@@ -22,8 +22,7 @@ from minigrid.wrappers import ImgObsWrapper
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from sb3_iobc import BetaScheduleCallback, IOBCRecurrentPPO
-from sb3_iobc.common.guides import GuideWrapper
+from sb3_iobc import BetaScheduleCallback, GuideWrapper, IOBCRecurrentPPO
 
 ENV_ID = "BabyAI-GoToRedBallGrey-v0"
 
