@@ -68,8 +68,7 @@ class CurriculumEnv(Protocol):
 
     :class:`~sb3_iobc.CurriculumCallback` calls ``set_level_distribution`` through ``VecEnv.env_method`` and reads
     each finished episode's ``info["level"]`` (1-based) and ``info["is_success"]``. ``guided_levels`` (optional)
-    names the levels whose guide fills the guide channel; the callback uses it for ``guided_share`` and per-level
-    guide agreement.
+    names the levels whose guide fills the guide channel; the callback uses it for ``guided_share``.
     """
 
     num_levels: int

@@ -21,7 +21,7 @@ cpu: &cpu
   callback:
     - sb3_iobc.callbacks.CurriculumCallback:
         initial_levels: 1
-        window: 20
+        window: 50  # the promotion's confidence bound needs >= 50 episodes to tell 50 % from 70 % (docs/curriculum.md)
         min_episodes: 20
         verbose: 1
     - sb3_iobc.tensorboard.DashboardCallback:
