@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from relegsim_env.core.terrain import TerrainParams
+from relegsim_env.errors import ReLeGSimError, ReLeGSimTypeError
 
 
 @dataclass(frozen=True)
@@ -193,9 +194,9 @@ DEFAULT_GUIDED_LEVELS: tuple[int, ...] = tuple(lv.index for lv in LEVELS if lv.g
 
 
 def get_level(index: int) -> Level:
-    """The level with 1-based ``index``; a clear error for anything else."""
-    if isinstance(index, bool) or not isinstance(index, int | np.integer):
-        raise TypeError(f"level must be an integer 1..{NUM_LEVELS}, got {index!r}")
+    """The level with 1-based ``index``; a :class:`~relegsim_env.errors.ReLeGSimError` naming anything else."""
+    if isinstance(index, bool | np.bool_) or not isinstance(index, int | np.integer):
+        raise ReLeGSimTypeError(f"level must be an integer 1..{NUM_LEVELS}, got {index!r}")
     if not 1 <= int(index) <= NUM_LEVELS:
-        raise ValueError(f"level {index} is out of range: levels are 1..{NUM_LEVELS}")
+        raise ReLeGSimError(f"level {index} is out of range: levels are 1..{NUM_LEVELS}")
     return LEVELS[int(index) - 1]
