@@ -19,6 +19,9 @@ The automaton protocol (what ``sb3_iobc`` reads, without importing this package)
 
 from __future__ import annotations
 
+import math
+import numbers
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numba
@@ -28,6 +31,7 @@ from gymnasium import spaces
 from relegsim_env.core.levels import MAX_ENEMY_UNITS, MAX_OWN_UNITS, SUPPORT_NAMES
 from relegsim_env.core.rules import ALIVE
 from relegsim_env.core.sim import Command, DropCommand, Simulation, UnitCommand
+from relegsim_env.errors import ActionError, ReLeGSimError, integer
 
 WORDS: tuple[str, ...] = (
     "x",
@@ -50,6 +54,10 @@ WORDS: tuple[str, ...] = (
     "<colon>",
 )
 COLON = "<colon>"
+MIN_SENTENCE_LENGTH = 7  # one full move command: own_entity N move x X y Y
+# An order for every own unit (7 tokens at most) and a call of every support asset (6 tokens) in one step, with
+# their separators, take 8 * 8 + 4 * 7 - 1 = 91 tokens; longer sentences only add padding (and automaton states).
+MAX_SENTENCE_LENGTH = 128
 STANCE_VERBS = ("observe", "scan", "hide", "recharge")
 SIDES = ("left", "right")
 
@@ -138,11 +146,15 @@ def _walk_is_valid(
 
 
 class Vocabulary:
-    """The paper's tokens for a map of ``map_size`` cells a side: ``0 … N-1`` then :data:`WORDS`."""
+    """The paper's tokens for a map of ``map_size`` cells a side: ``0 … N-1`` then :data:`WORDS`.
+
+    ``vocab[word]`` is a word's token id; iterating gives the words in token order; ``word in vocab`` tests one.
+    """
 
     def __init__(self, map_size: int = 64) -> None:
+        map_size = integer("map_size", map_size)
         if map_size < max(MAX_OWN_UNITS, MAX_ENEMY_UNITS):
-            raise ValueError(f"map_size {map_size} is too small to number {MAX_ENEMY_UNITS} units")
+            raise ReLeGSimError(f"map_size {map_size} is too small to number {MAX_ENEMY_UNITS} units")
         self.map_size = map_size
         self.tokens: tuple[str, ...] = tuple(str(i) for i in range(map_size)) + WORDS
         self.index = {t: i for i, t in enumerate(self.tokens)}
@@ -152,7 +164,18 @@ class Vocabulary:
         return len(self.tokens)
 
     def __getitem__(self, word: str) -> int:
+        """The token id of ``word`` (``KeyError`` for a word outside the vocabulary)."""
         return self.index[word]
+
+    def __iter__(self) -> Iterator[str]:
+        """The words in token order (without it, ``list(vocab)`` would call ``vocab[0]``, ``vocab[1]``, ...)."""
+        return iter(self.tokens)
+
+    def __contains__(self, word: object) -> bool:
+        return isinstance(word, str) and word in self.index  # words are strings; anything else is no word
+
+    def __repr__(self) -> str:
+        return f"Vocabulary(map_size={self.map_size}, tokens={len(self.tokens)})"
 
 
 @dataclass
@@ -204,12 +227,12 @@ class Language:
     """Everything about sentences for one map size and sentence length.
 
     :param map_size: cells per side (numbers ``0 … map_size-1`` are tokens)
-    :param sentence_length: fixed sentence length L (default 16 fits two of the longest commands)
+    :param sentence_length: fixed sentence length L, :data:`MIN_SENTENCE_LENGTH` .. :data:`MAX_SENTENCE_LENGTH`
+        (default 16 fits two of the longest commands)
     """
 
     def __init__(self, map_size: int = 64, sentence_length: int = 16) -> None:
-        if sentence_length < 7:
-            raise ValueError(f"sentence_length must be at least 7 (one full move command), got {sentence_length}")
+        sentence_length = integer("sentence_length", sentence_length, MIN_SENTENCE_LENGTH, MAX_SENTENCE_LENGTH)
         self.vocab = vocab = Vocabulary(map_size)
         self.length = sentence_length
         V, B = len(vocab), len(STATE_NAMES)
@@ -318,12 +341,12 @@ class Language:
         return self.grammar.allowed[state] & token_mask[self.grammar.mask_rows[state]].astype(bool)
 
     def is_valid(self, tokens: np.ndarray, token_mask: np.ndarray) -> bool:
-        """Whether every token of the sentence passes the combined mask."""
-        toks = np.asarray(tokens).reshape(-1)
-        if toks.dtype.kind not in "iub":  # tokens are integers
+        """Whether ``tokens`` is a sentence of length L whose every token passes the combined mask."""
+        toks = np.asarray(tokens)
+        if toks.shape != (self.length,) or toks.dtype.kind not in "iub":  # a sentence is L integers
             return False
         g = self.grammar
-        mask = np.ascontiguousarray(token_mask, dtype=np.uint8)
+        mask = self._checked_mask(token_mask)
         return bool(_walk_is_valid(toks.astype(np.int64, copy=False), mask, g.allowed, g.transitions, g.mask_rows,
                                    g.initial_state))  # fmt: skip
 
@@ -340,20 +363,73 @@ class Language:
         return out
 
     # ------------------------------------------------------------------ parsing
+    def token_ids(self, tokens: object) -> np.ndarray:
+        """A sentence as ``(L,)`` int64 token ids; an entry that names no token reads -1.
+
+        Entries may be integers, bools or floats that hold whole numbers (as a policy's float output may). An
+        entry that is negative, at least the vocabulary size, a fraction, NaN, infinite or too large for int64
+        names no token; the parser counts the command it spoils as invalid, like any other broken command.
+
+        :param tokens: the sentence, anything ``np.asarray`` reads as an array of shape ``(L,)``
+        :raises ActionError: when ``tokens`` is not of shape ``(L,)`` (nothing is flattened or cut: a longer
+            sentence would carry more orders than the action space allows), or holds entries that are not numbers
+        """
+        L, V = self.length, len(self.vocab)
+        try:
+            toks = np.asarray(tokens)
+        except (TypeError, ValueError) as exc:  # ragged nesting, objects numpy cannot hold
+            raise ActionError(f"action must be an array of shape ({L},) of token ids; cannot read it: {exc}") from None
+        kind = toks.dtype.kind
+        if kind not in "biufO":  # strings, complex numbers, dates, records
+            hint = " (for text, use the env's language.from_text)" if kind in "US" else ""
+            raise ActionError(f"action entries must be token ids (integers), got an array of dtype {toks.dtype}{hint}")
+        if toks.shape != (L,):
+            raise ActionError(f"action must have shape ({L},) (sentence_length={L} tokens), got shape {toks.shape}")
+        if kind == "b":
+            return toks.astype(np.int64)
+        ids = np.full(L, -1, dtype=np.int64)
+        if kind in "iu":
+            ok = (toks >= 0) & (toks < V)  # compared in the entries' own type: no wrap-around of huge values
+            ids[ok] = toks[ok]
+            return ids
+        if kind == "f":
+            with np.errstate(invalid="ignore"):
+                ok = np.isfinite(toks) & (toks >= 0) & (toks < V) & (np.floor(toks) == toks)
+            ids[ok] = toks[ok]
+            return ids
+        for i, entry in enumerate(toks.tolist()):  # objects, e.g. Python ints beyond int64: one by one
+            ids[i] = self._object_token(i, entry)
+        return ids
+
+    def _object_token(self, position: int, entry: object) -> int:
+        """The token id of one entry of an object array (-1: names no token); refuses entries that are no numbers."""
+        if isinstance(entry, bool | np.bool_):
+            return int(entry)
+        if isinstance(entry, numbers.Integral):
+            return int(entry) if 0 <= int(entry) < len(self.vocab) else -1
+        if isinstance(entry, numbers.Real):
+            value = float(entry)
+            return int(value) if math.isfinite(value) and value.is_integer() and 0 <= value < len(self.vocab) else -1
+        raise ActionError(f"action entry {position} must be a token id (an integer), got {entry!r} ({type(entry).__name__})")
+
+    def _checked_mask(self, token_mask: np.ndarray) -> np.ndarray:
+        """``token_mask`` as contiguous uint8 after checking its shape (the compiled walks index it unchecked)."""
+        mask = np.ascontiguousarray(token_mask, dtype=np.uint8)
+        if mask.shape != (self.num_mask_rows, len(self.vocab)):
+            raise ReLeGSimError(f"token_mask must have shape {(self.num_mask_rows, len(self.vocab))}, got {mask.shape}")
+        return mask
+
     def parse(self, tokens: np.ndarray, token_mask: np.ndarray) -> tuple[list[Command], int]:
-        """Sentence → commands. Never raises: each command that breaks the grammar or the mask is skipped and counted.
+        """Sentence → commands: each command that breaks the grammar or the mask is skipped and counted.
+
+        No token value makes it raise (see :meth:`token_ids` for entries that name no token); only a ``tokens``
+        that is not a sentence of shape ``(L,)`` does, with :class:`~relegsim_env.errors.ActionError` (and a
+        ``token_mask`` of the wrong shape, with :class:`~relegsim_env.errors.ReLeGSimError`).
 
         :return: the valid commands in order, and the number of invalid ones
         """
-        toks = np.asarray(tokens).reshape(-1)
-        if toks.dtype.kind in "iu":
-            ids = toks.astype(np.int64, copy=False)
-        else:  # floats that hold whole numbers count as those tokens; anything else is no token (-1)
-            ids = np.array(
-                [int(r) if isinstance(r, int | float) and float(r).is_integer() else -1 for r in toks.tolist()],
-                dtype=np.int64,
-            )
-        mask = np.ascontiguousarray(token_mask, dtype=np.uint8)
+        ids = self.token_ids(tokens)
+        mask = self._checked_mask(token_mask)
         segments = _split_commands(ids, mask, self.base_allowed, self.base_next, self._state_rows, self.vocab.colon)
         commands: list[Command] = []
         invalid = 0
@@ -382,7 +458,9 @@ class Language:
         """Tokens → ``"own_entity 2 move x 10 y 40 <colon> ..."`` (trailing padding dropped by default)."""
         words = []
         for t in np.asarray(tokens).reshape(-1).tolist():
-            words.append(self.vocab.tokens[int(t)] if 0 <= int(t) < len(self.vocab) else f"<bad:{int(t)}>")
+            whole = isinstance(t, int) or (isinstance(t, float) and t.is_integer())  # NaN, 2.5, strings: no token
+            known = whole and 0 <= t < len(self.vocab)
+            words.append(self.vocab.tokens[int(t)] if known else f"<bad:{int(t) if whole else t}>")
         while strip_padding and words and words[-1] == COLON:
             words.pop()
         return " ".join(words)
