@@ -1,12 +1,15 @@
 """Terrain of the simulation: field types and their effects, seeded map generation, paths and line of sight.
 
 Everything the rest of the simulation needs from the map is precomputed here once per scenario
-(static planes, the movement graph) so the per-step work stays small.
+(static planes, the movement graph) so the per-step work stays small. User rasters (:meth:`Terrain.from_file`)
+are checked here too: their size from the file's header before anything is decoded, then their field codes.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -15,8 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from relegsim_env.core import kernels
+from relegsim_env.errors import ReLeGSimTypeError, TerrainError
 
 INF = math.inf
+MIN_MAP_SIZE, MAX_MAP_SIZE = 16, 64  # cells a side of any map, generated or loaded
 PATH_SLOTS = 64  # path fields a terrain keeps (one per move goal; emptied when full)
 VIEW_SLOTS = 256  # view sheds a terrain keeps (one per observer cell and range; emptied when full)
 
@@ -135,20 +140,16 @@ class Terrain:
     """
 
     def __init__(self, field: np.ndarray, elevation: np.ndarray | None = None) -> None:
-        field = np.asarray(field)
-        if field.ndim != 2 or field.shape[0] != field.shape[1]:
-            raise ValueError(f"terrain raster must be square 2-D, got shape {field.shape}")
-        if not 16 <= field.shape[0] <= 64:
-            raise ValueError(f"map size must be between 16 and 64, got {field.shape[0]}")
-        if field.min() < 0 or field.max() >= len(FIELD_TYPES):
-            raise ValueError(f"field codes must be in 0..{len(FIELD_TYPES) - 1}, got {field.min()}..{field.max()}")
-        self.size = n = int(field.shape[0])
-        self.field = field.astype(np.int8)
+        self.field = field_codes(field)
+        self.size = n = int(self.field.shape[0])
         if elevation is None:
             elevation = np.where(self.field == HILL, 0.8, 0.3).astype(np.float64)
-        self.elevation = np.clip(np.asarray(elevation, dtype=np.float32), 0.0, 1.0)
-        if self.elevation.shape != self.field.shape:
-            raise ValueError("elevation must have the same shape as the field raster")
+        elevation = np.asarray(elevation)
+        if elevation.shape != self.field.shape:
+            raise TerrainError(f"elevation must have the field raster's shape {self.field.shape}, got {elevation.shape}")
+        if elevation.dtype.kind not in "iuf" or not np.isfinite(elevation).all():
+            raise TerrainError(f"elevation must hold finite real numbers, got dtype {elevation.dtype}")
+        self.elevation = np.clip(elevation.astype(np.float32), 0.0, 1.0)
         self.move_cost = MOVE_COST[self.field]
         self.passable = np.isfinite(self.move_cost)
         self.cover = COVER[self.field]
@@ -219,23 +220,141 @@ class Terrain:
 
     # ------------------------------------------------------------------ loading
     @classmethod
-    def from_file(cls, path: str | Path) -> Terrain:
-        """Load a user raster of field types: a ``.npy`` of codes, or a palette/RGB ``.png`` in the renderer's colours.
+    def from_file(cls, path: str | os.PathLike[str]) -> Terrain:
+        """Load a user raster of field types: a ``.npy`` of codes, or a ``.png``.
 
-        The PNG path needs matplotlib (``pip install sb3-iobc[plots]``) to decode the image.
+        A grayscale PNG (with or without alpha) holds the field codes themselves as pixel values, like a ``.npy``;
+        an RGB(A) or palette PNG is drawn in the renderer's colours (each pixel takes the nearest field colour).
+        The raster's size is read from the file's header (the ``.npy`` header, the PNG's IHDR chunk) and checked
+        before anything is decoded, so a huge file is refused at once. Decoding a PNG needs Pillow, which
+        matplotlib brings (``pip install sb3-iobc[plots]``).
+
+        :param path: the raster file
+        :raises TerrainError: for a file that is not a readable raster of that kind, of the wrong size, or whose
+            values are no field codes; the message names the file
+        :raises OSError: when the file cannot be opened (``FileNotFoundError`` when there is none)
         """
+        if not isinstance(path, str | os.PathLike):
+            raise ReLeGSimTypeError(f"terrain file must be a path to a .npy or .png raster, got {path!r}")
         path = Path(path)
-        if path.suffix == ".npy":
-            return cls(np.load(path, allow_pickle=False))
-        if path.suffix == ".png":
-            try:
-                import matplotlib.image as mpimg
-            except ImportError as exc:  # pragma: no cover - depends on the install
-                raise ImportError("loading PNG rasters needs matplotlib: pip install 'sb3-iobc[plots]'") from exc
-            rgb = (mpimg.imread(path)[..., :3] * 255).astype(np.int64)
-            dist = ((rgb[:, :, None, :] - COLORS[None, None].astype(np.int64)) ** 2).sum(-1)
-            return cls(np.argmin(dist, axis=-1))
-        raise ValueError(f"unsupported terrain file {path.name!r}: use a .npy of field codes or a .png")
+        suffix = path.suffix.lower()
+        if suffix not in (".npy", ".png"):
+            raise TerrainError(f"unsupported terrain file {path.name!r}: use a .npy of field codes or a .png")
+        field = _read_npy(path) if suffix == ".npy" else _read_png(path)
+        try:
+            return cls(field)
+        except TerrainError as exc:
+            raise TerrainError(f"terrain file {str(path)!r}: {exc}") from None
+
+
+def _check_size(shape: tuple[int, ...], what: str) -> None:
+    """Refuse a raster shape that is not a square map of 16..64 cells a side."""
+    if len(shape) != 2 or shape[0] != shape[1]:
+        raise TerrainError(f"{what} must be a square 2-D raster, got shape {tuple(shape)}")
+    if not MIN_MAP_SIZE <= shape[0] <= MAX_MAP_SIZE:
+        raise TerrainError(f"{what}: map size must be between {MIN_MAP_SIZE} and {MAX_MAP_SIZE}, got {shape[0]}")
+
+
+def field_codes(field: np.ndarray, what: str = "terrain raster") -> np.ndarray:
+    """``field`` as an int8 raster of field codes, refusing anything that casting would change silently.
+
+    Integers must lie in ``0 .. len(FIELD_TYPES) - 1``; floats count only when they hold whole numbers in that
+    range (NaN, infinities and fractions such as 2.7 are refused, not truncated); other dtypes (bool, complex,
+    strings, objects) are refused. The message names the first bad cell.
+
+    :param field: ``(n, n)`` raster, row = y, column = x
+    :param what: what the raster is, for the message
+    """
+    field = np.asarray(field)
+    _check_size(field.shape, what)
+    kind = field.dtype.kind
+    if kind not in "iuf":
+        raise TerrainError(f"{what} must hold integer field codes 0..{len(FIELD_TYPES) - 1}, got dtype {field.dtype}")
+    with np.errstate(invalid="ignore"):
+        bad = (field < 0) | (field >= len(FIELD_TYPES))
+        if kind == "f":
+            bad |= ~np.isfinite(field) | (np.floor(field) != field)
+    if bad.any():
+        y, x = (int(i) for i in np.argwhere(bad)[0])
+        value = field[y, x].item()
+        if kind == "f" and not math.isfinite(value):
+            why = "is not a finite number"
+        elif kind == "f" and not float(value).is_integer():
+            why = "is not a whole number"
+        else:
+            why = f"is outside 0..{len(FIELD_TYPES) - 1}"
+        raise TerrainError(f"{what}: field code {value!r} at x={x}, y={y} {why} ({int(bad.sum())} bad cells)")
+    return field.astype(np.int8)
+
+
+def _read_npy(path: Path) -> np.ndarray:
+    """The array of a ``.npy`` file, its shape and dtype checked from the file's header before any data is read."""
+    name = repr(str(path))
+    with open(path, "rb") as f:
+        try:
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+            elif version == (2, 0):
+                shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+            else:  # 3.0 is only written for structured dtypes with non-Latin-1 field names: no field codes either
+                raise ValueError(f"unsupported .npy format version {version}")
+        except (ValueError, EOFError) as exc:  # not an .npy (no magic), a broken header
+            raise TerrainError(f"terrain file {name} is not a readable .npy array: {exc}") from None
+    _check_size(shape, f"terrain file {name}")
+    if dtype.kind not in "iuf":  # before loading: objects would need pickles, and no other dtype holds field codes
+        raise TerrainError(f"terrain file {name} must hold integer field codes 0..{len(FIELD_TYPES) - 1}, got dtype {dtype}")
+    try:
+        return np.load(path, allow_pickle=False)  # at most 64 x 64 now
+    except (OSError, ValueError, EOFError) as exc:  # e.g. fewer bytes than the header promises
+        raise TerrainError(f"terrain file {name} is not a readable .npy array: {exc}") from None
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_COLOR_TYPES = {0: "grayscale", 2: "RGB", 3: "palette", 4: "grayscale+alpha", 6: "RGBA"}
+
+
+def _png_header(path: Path) -> tuple[int, int, int]:
+    """Width, height and colour type from a PNG's IHDR chunk (the first 33 bytes), without decoding anything."""
+    with open(path, "rb") as f:
+        head = f.read(33)
+    if len(head) < 26 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        raise TerrainError(f"terrain file {str(path)!r} is not a PNG image (no PNG signature and IHDR header)")
+    width, height = struct.unpack(">II", head[16:24])
+    color_type = head[25]
+    if color_type not in _PNG_COLOR_TYPES:
+        raise TerrainError(f"terrain file {str(path)!r} has an unknown PNG colour type {color_type}")
+    return width, height, color_type
+
+
+def _read_png(path: Path) -> np.ndarray:
+    """Field codes from a PNG: grayscale pixel values are codes, colours map to the nearest field colour."""
+    width, height, color_type = _png_header(path)
+    _check_size((height, width), f"terrain file {str(path)!r}")
+    try:
+        from PIL import Image
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImportError("loading PNG rasters needs Pillow (with matplotlib): pip install 'sb3-iobc[plots]'") from exc
+    try:
+        with Image.open(path) as image:
+            image.load()
+            if _PNG_COLOR_TYPES[color_type].startswith("grayscale"):
+                pixels = np.asarray(image)
+                codes = (pixels[..., 0] if pixels.ndim == 3 else pixels).astype(np.int64)  # alpha dropped
+            else:
+                rgb = np.asarray(image.convert("RGB"), dtype=np.int64)
+    except (OSError, SyntaxError, ValueError) as exc:  # what Pillow raises for a broken image
+        raise TerrainError(f"terrain file {str(path)!r}: cannot decode the PNG: {exc}") from None
+    if _PNG_COLOR_TYPES[color_type].startswith("grayscale"):
+        if codes.size and codes.max() >= len(FIELD_TYPES):
+            y, x = (int(i) for i in np.argwhere(codes >= len(FIELD_TYPES))[0])
+            raise TerrainError(
+                f"terrain file {str(path)!r}: grayscale pixel {codes[y, x]} at x={x}, y={y} is no field code "
+                f"0..{len(FIELD_TYPES) - 1} (a grayscale PNG holds the codes; draw an RGB PNG in the renderer's colours)"
+            )
+        return codes
+    dist = ((rgb[:, :, None, :] - COLORS[None, None].astype(np.int64)) ** 2).sum(-1)
+    return np.argmin(dist, axis=-1)
 
 
 def _carve_road(field: np.ndarray, elevation: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> None:
