@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import importlib
 import math
+import os
+from collections.abc import Iterable, Mapping
 from functools import lru_cache
 from typing import Any
 
@@ -11,6 +13,7 @@ import gymnasium as gym
 import numba
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 
 from relegsim_env.core import rules
 from relegsim_env.core.levels import (
@@ -27,12 +30,14 @@ from relegsim_env.core.scenario import (
     SCENARIO_SETS,
     VALIDATION_SCENARIOS_PER_LEVEL,
     Scenario,
+    check_override_terrain,
     generate_scenario,
     operations_levels,
     scenario_rng,
 )
 from relegsim_env.core.sim import Simulation
 from relegsim_env.core.terrain import FIELD_TYPES, FOREST, HILL, ROAD, URBAN, WATER, Terrain
+from relegsim_env.errors import ReLeGSimError, ReLeGSimTypeError, TerrainError, integer, real
 from relegsim_env.language import Language
 from relegsim_env.render import render_frame
 
@@ -57,6 +62,7 @@ for _plane, _codes in enumerate(((WATER,), (ROAD,), (FOREST,), (HILL, URBAN))):
     _FIELD_PLANES[_plane, list(_codes)] = 255
 N_ORDERS = len(ORDER_KINDS)
 VECTOR_SIZE = 4 + MAX_OWN_UNITS * OWN_FEATURES + MAX_ENEMY_UNITS * ENEMY_FEATURES + len(SUPPORT_NAMES)
+MAX_FRAME_SIZE = 8192  # pixels a side of a rendered frame (map_size x render_scale): 200 MB of RGB at most
 
 
 @numba.njit(cache=True)
@@ -157,13 +163,15 @@ def _distance_potential(ints: np.ndarray, n_own: int, box: np.ndarray) -> float:
 
 def load_guide(entry_point: str, language: Language) -> Any:
     """Instantiate a guide named ``"package.module:ClassName"`` (imported lazily, as Gymnasium entry points are)."""
+    if not isinstance(entry_point, str):
+        raise ReLeGSimTypeError(f"guide entry point must be a string 'package.module:ClassName', got {entry_point!r}")
     module_name, _, attr = entry_point.partition(":")
     if not module_name or not attr:
-        raise ValueError(f"guide entry point {entry_point!r} must look like 'package.module:ClassName'")
+        raise ReLeGSimError(f"guide entry point {entry_point!r} must look like 'package.module:ClassName'")
     try:
         cls = getattr(importlib.import_module(module_name), attr)
     except (ImportError, AttributeError) as exc:
-        raise ValueError(f"cannot load guide {entry_point!r}: {exc}") from exc
+        raise ReLeGSimError(f"cannot load guide {entry_point!r}: {exc}") from exc
     return cls(language)
 
 
@@ -189,6 +197,9 @@ class ReLeGSimEnv(gym.Env):
     Its ``token_grammar`` attribute is the grammar automaton (see :class:`relegsim_env.language.TokenGrammar`).
     Commands that break the grammar or the mask are skipped and counted in ``info["invalid_commands"]``; allowed
     commands that the state can no longer carry out (a second drop of a last charge) in ``info["noop_commands"]``.
+    So are entries that name no token (negative, too large, fractions, NaN: see ``Language.token_ids``). An action
+    that is not of shape ``(L,)``, or whose entries are not numbers, is refused with
+    :class:`relegsim_env.errors.ActionError` before anything happens (nothing is flattened or cut).
 
     ## Observation Space
     ``Dict(image=Box(uint8, (C, N, N)), vector=Box(float32, (D,)), token_mask=Box(uint8, (K, V)))``; image channels
@@ -208,19 +219,33 @@ class ReLeGSimEnv(gym.Env):
     ## Episode End
     Terminated on a win (level's win rule), on the loss of every own unit, or when the level's ``max_steps`` pass
     (a loss: the time left is part of the observation). Registered ids also carry a ``TimeLimit`` safety net.
+    ``step`` after the episode terminated, or before the first ``reset``, raises ``gymnasium.error.ResetNeeded``
+    (an ended episode pays no more reward).
 
     ## Arguments
+    Every argument is checked here, and ``reset``'s options at each reset: a bad one raises
+    :class:`relegsim_env.errors.ReLeGSimError` (a ``ValueError``) with a one-line message that names it.
+
     :param level: a fixed level 1..12, or ``None`` to sample from the level distribution
     :param map_size: cells per side, 16..64 (numbers in the vocabulary follow it)
-    :param sentence_length: tokens per action sentence L
+    :param sentence_length: tokens per action sentence L, 7 (one move command) .. 128 (an order for every unit
+        and a call of every support asset take 91)
     :param scenario_set: ``"train"``, ``"validation"`` or ``"operations"``
     :param level_distribution: initial sampling probabilities over the 12 levels
     :param guided_levels: levels whose guide fills ``info["guide_action"]`` (default: those with a guide, 1-3)
     :param guides: override the guide entry point per level, e.g. ``{3: "my_pkg:MyGuide"}``
-    :param reward_shaping: scale of the shaping terms (0 disables them)
-    :param terrain_file: a ``.npy``/``.png`` field-type raster to play on instead of generated terrain
+    :param reward_shaping: scale of the shaping terms, a finite number >= 0 (0 disables them)
+    :param terrain_file: a ``.npy`` of field codes, or a ``.png`` (grayscale: field codes; colour or palette:
+        the renderer's colours), to play on instead of generated terrain. Checked once, here: its size from the
+        file's header before anything is decoded, its codes, and that on every level this env can play every
+        start zone the scenario generator can draw reaches its target area (``reset(options={"level": k})`` of
+        another level checks that level once, at that reset)
     :param render_mode: ``"rgb_array"`` or ``"human"``
-    :param render_scale: pixels per cell in rendered frames
+    :param render_scale: pixels per cell in rendered frames, >= 1, at most 8192 pixels a side in all
+        (default: ``max(4, 512 // map_size)``)
+
+    ``reset`` options: ``"level"`` (an integer 1..12) and, on the fixed scenario sets (``"validation"``,
+    ``"operations"``, generated terrain), ``"scenario_index"`` (an integer 0..31).
 
     ## Version History
     * v0: initial release.
@@ -242,31 +267,43 @@ class ReLeGSimEnv(gym.Env):
         render_mode: str | None = None,
         render_scale: int | None = None,
     ) -> None:
-        if scenario_set not in SCENARIO_SETS:
-            raise ValueError(f"scenario_set must be one of {SCENARIO_SETS}, got {scenario_set!r}")
+        if not isinstance(scenario_set, str) or scenario_set not in SCENARIO_SETS:
+            raise ReLeGSimError(f"scenario_set must be one of {SCENARIO_SETS}, got {scenario_set!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise ReLeGSimError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.fixed_level = None if level is None else get_level(level).index
+        if terrain_file is not None and not isinstance(terrain_file, str | os.PathLike):
+            raise ReLeGSimTypeError(f"terrain_file must be a path to a .npy or .png raster, got {terrain_file!r}")
+        self._terrain_file = terrain_file
         self.terrain_override = Terrain.from_file(terrain_file) if terrain_file else None
         if self.terrain_override is not None:
             map_size = self.terrain_override.size
-        if not 16 <= int(map_size) <= 64:
-            raise ValueError(f"map_size must be between 16 and 64, got {map_size}")
-        self.map_size = int(map_size)
+        map_size = integer("map_size", map_size)
+        if not 16 <= map_size <= 64:
+            raise ReLeGSimError(f"map_size must be between 16 and 64, got {map_size}")
+        self.map_size = map_size
         self.language = Language(self.map_size, sentence_length)
         self.scenario_set = scenario_set
-        self.fixed_level = None if level is None else get_level(level).index
-        self.reward_shaping = float(reward_shaping)
+        self.reward_shaping = real("reward_shaping", reward_shaping, low=0.0)
         self.render_mode = render_mode
-        self.render_scale = render_scale or max(4, 512 // self.map_size)
+        if render_scale is None:
+            self.render_scale = max(4, 512 // self.map_size)
+        else:
+            self.render_scale = integer("render_scale", render_scale, 1, MAX_FRAME_SIZE // self.map_size)
+        if guided_levels is not None and not isinstance(guided_levels, tuple | list | np.ndarray):
+            raise ReLeGSimTypeError(f"guided_levels must be a list of levels 1..{NUM_LEVELS}, got {guided_levels!r}")
         self.guided_levels = tuple(
             DEFAULT_GUIDED_LEVELS if guided_levels is None else (get_level(k).index for k in guided_levels)
         )
         self.guide_entry_points = {lv.index: lv.guide for lv in LEVELS if lv.guide}
+        if guides is not None and not isinstance(guides, Mapping):
+            raise ReLeGSimTypeError(f"guides must be a dict {{level: 'pkg.module:Class'}}, got {guides!r}")
         for k, ep in (guides or {}).items():
-            self.guide_entry_points[get_level(int(k)).index] = ep
+            level_key = int(k) if isinstance(k, str) and k.strip().isdigit() else k  # "3" from a config file
+            self.guide_entry_points[get_level(level_key).index] = ep
         missing = [k for k in self.guided_levels if k not in self.guide_entry_points]
         if missing:
-            raise ValueError(f"guided levels {missing} have no guide; pass guides={{level: 'pkg.module:Class'}}")
+            raise ReLeGSimError(f"guided levels {missing} have no guide; pass guides={{level: 'pkg.module:Class'}}")
         self._guides: dict[str, Any] = {}
 
         n, V = self.map_size, len(self.language.vocab)
@@ -292,15 +329,22 @@ class ReLeGSimEnv(gym.Env):
         self._token_mask = np.zeros((self.language.num_mask_rows, V), dtype=np.uint8)
         self.guide_invalid_total = 0
         self.invalid_commands_total = 0
+        self._playable_levels: set[int] = set()  # levels whose scenarios the override terrain was checked for
+        if self.terrain_override is not None:
+            # Once, here: every level this env may sample, so that no reset of a training run fails on the map.
+            self._check_terrain(range(1, NUM_LEVELS + 1) if self.fixed_level is None else (self.fixed_level,))
 
     # ------------------------------------------------------------------ levels
     def set_level_distribution(self, probs: list[float] | np.ndarray) -> None:
         """Set the probabilities over levels 1..12 that the next resets sample from (normalized here)."""
-        p = np.asarray(probs, dtype=np.float64).reshape(-1)
+        try:
+            p = np.asarray(probs, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise ReLeGSimError(f"level distribution must be {NUM_LEVELS} numbers, got {probs!r}: {exc}") from None
         if p.shape != (NUM_LEVELS,):
-            raise ValueError(f"level distribution needs {NUM_LEVELS} entries (levels 1..{NUM_LEVELS}), got {p.shape[0]}")
+            raise ReLeGSimError(f"level distribution needs {NUM_LEVELS} entries (levels 1..{NUM_LEVELS}), got {p.shape[0]}")
         if not np.all(np.isfinite(p)) or (p < 0).any() or p.sum() <= 0:
-            raise ValueError(f"level distribution must be non-negative with a positive sum, got {p.tolist()}")
+            raise ReLeGSimError(f"level distribution must be non-negative with a positive sum, got {p.tolist()}")
         self.level_probs = p / p.sum()
 
     def get_level_distribution(self) -> np.ndarray:
@@ -310,15 +354,12 @@ class ReLeGSimEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        level_option, index_option = self._reset_options(options)  # before anything changes: a refused reset is none
         super().reset(seed=seed)
         if seed is not None:  # a seeded reset restarts the fixed scenario sets too
             self._fixed_counter[:] = 0
-        options = dict(options or {})
-        unknown = set(options) - {"level", "scenario_index"}
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; known: 'level', 'scenario_index'")
-        if "level" in options:
-            level = get_level(int(options["level"])).index
+        if level_option is not None:
+            level = level_option
         elif self.fixed_level is not None:
             level = self.fixed_level
         else:
@@ -327,8 +368,8 @@ class ReLeGSimEnv(gym.Env):
         if self.scenario_set == "train" or self.terrain_override is not None:
             scenario = generate_scenario(lv, self.map_size, self.np_random, terrain=self.terrain_override)
         else:
-            if "scenario_index" in options:
-                index = int(options["scenario_index"])
+            if index_option is not None:
+                index = index_option
             else:
                 index = int(self._fixed_counter[level] % VALIDATION_SCENARIOS_PER_LEVEL)
                 self._fixed_counter[level] += 1
@@ -349,10 +390,35 @@ class ReLeGSimEnv(gym.Env):
         self._add_guide(info)
         return obs, info
 
+    def _reset_options(self, options: Mapping[str, Any] | None) -> tuple[int | None, int | None]:
+        """The ``level`` and ``scenario_index`` reset options (``None`` where not given), checked."""
+        if options is None:
+            return None, None
+        if not isinstance(options, Mapping):
+            raise ReLeGSimTypeError(f"reset options must be a dict, got {options!r}")
+        unknown = set(options) - {"level", "scenario_index"}
+        if unknown:
+            raise ReLeGSimError(f"unknown reset options {sorted(unknown, key=repr)}; known: 'level', 'scenario_index'")
+        level = get_level(options["level"]).index if "level" in options else None
+        if level is not None and self.terrain_override is not None:
+            self._check_terrain((level,))  # a level the constructor did not check (it checked those it samples)
+        if "scenario_index" not in options:
+            return level, None
+        if self.scenario_set == "train" or self.terrain_override is not None:  # ignored, it would give a random one
+            where = "a terrain_file" if self.terrain_override is not None else "scenario_set='train'"
+            raise ReLeGSimError(
+                f"reset option scenario_index={options['scenario_index']!r} needs a fixed scenario set "
+                f"('validation' or 'operations' on generated terrain); this env draws fresh scenarios on {where}"
+            )
+        last = VALIDATION_SCENARIOS_PER_LEVEL - 1
+        return level, integer("reset option scenario_index", options["scenario_index"], 0, last)
+
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         sim = self.sim
         if sim is None:
-            raise RuntimeError("call reset() before step()")
+            raise ResetNeeded("cannot call step() before reset(): call reset() first")
+        if sim.outcome is not None:  # the simulation would stand still and the env pay the terminal reward again
+            raise ResetNeeded(f"the episode has terminated (outcome {sim.outcome!r}); call reset() before step()")
         commands, invalid = self.language.parse(action, self._token_mask)
         noop = sim.apply(commands)
         dealt, taken = sim.damage_dealt, sim.damage_taken
@@ -381,6 +447,16 @@ class ReLeGSimEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), terminated, False, info
+
+    def _check_terrain(self, levels: Iterable[int]) -> None:
+        """Check once per level that every scenario the generator may draw on the override terrain is playable."""
+        assert self.terrain_override is not None
+        levels = [k for k in levels if k not in self._playable_levels]
+        try:
+            check_override_terrain(self.terrain_override, [get_level(k) for k in levels])
+        except TerrainError as exc:
+            raise TerrainError(f"terrain_file {str(self._terrain_file)!r}: {exc}") from None
+        self._playable_levels.update(levels)
 
     # ------------------------------------------------------------------ guide channel
     def _guide_for(self, level: int) -> Any:
