@@ -114,7 +114,7 @@ def test_cli_evaluate_watch_and_errors(tmp_path: Path, capsys: pytest.CaptureFix
     assert cli(["watch", str(tmp_path / "m.zip"), "--level", "1", "--max-steps", "5", "--out", str(tmp_path / "m.gif")]) == 0
     (tmp_path / "corrupt.zip").write_bytes(b"not a zip")
     assert cli(["evaluate", str(tmp_path / "corrupt.zip")]) == 2
-    assert "not a readable SB3 checkpoint" in capsys.readouterr().err
+    assert "corrupt.zip: not a readable zip archive" in capsys.readouterr().err
     assert cli(["evaluate", str(tmp_path / "m.zip"), "--levels", "13"]) == 2
     assert "out of range" in capsys.readouterr().err
     assert cli(["evaluate", str(tmp_path / "missing.zip")]) == 2

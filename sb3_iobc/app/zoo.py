@@ -34,10 +34,35 @@ from typing import Any
 import yaml
 from rl_zoo3.exp_manager import ExperimentManager
 from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.callbacks import BaseCallback, ProgressBarCallback
 
+from sb3_iobc.common import distributed
 from sb3_iobc.iobc_ppo import IOBCRecurrentPPO
+from sb3_iobc.tensorboard import DashboardCallback
 
 ALGO_NAMES: dict[str, type] = {"iobc_ppo_lstm": IOBCRecurrentPPO, "ppo_lstm": RecurrentPPO}
+
+
+class DataParallelRecurrentPPO(IOBCRecurrentPPO):
+    """``ppo_lstm`` in data-parallel runs: IOBCRecurrentPPO's update loop (it averages gradients across ranks; the loop
+    of sb3-contrib's ``RecurrentPPO.train`` has no place to) at β = 0, where it trains exactly like RecurrentPPO
+    (tests/test_iobc.py::test_beta_zero_matches_recurrent_ppo) and never evaluates a guide. Its files load as
+    ``ppo_lstm`` in one process too."""
+
+    def __init__(self, *args: Any, iobc_beta: float = 0.0, **kwargs: Any) -> None:
+        if iobc_beta != 0.0:
+            raise ValueError(f"ppo_lstm is the unguided baseline: iobc_beta must be 0, got {iobc_beta!r}")
+        super().__init__(*args, iobc_beta=0.0, **kwargs)
+
+
+class _AllRanksProgressBar(ProgressBarCallback):
+    """rl_zoo3's progress bar on rank 0 of a data-parallel run: the budget counts every rank's steps."""
+
+    def _on_step(self) -> bool:
+        self.pbar.update(self.locals["env"].num_envs * distributed.get_world_size())
+        return True
+
+
 CONFIG_DIR = Path(__file__).resolve().parent / "zoo_configs"  # shipped in the wheel (package data)
 
 ALLOWED_NAMES: frozenset[str] = frozenset(
@@ -380,6 +405,8 @@ def register_with_rl_zoo(env_packages: Sequence[str] = (), unsafe_load: bool = F
 
     import_env_packages(env_packages)
     ALGOS.update(ALGO_NAMES)
+    if distributed.is_distributed():
+        ALGOS["ppo_lstm"] = DataParallelRecurrentPPO
     CheckedExperimentManager.unsafe_load = unsafe_load
     vars(rl_zoo3.train)["ExperimentManager"] = CheckedExperimentManager
     vars(rl_zoo3.enjoy)["yaml"] = _SafeYaml
@@ -390,10 +417,12 @@ def register_with_rl_zoo(env_packages: Sequence[str] = (), unsafe_load: bool = F
 
 def _load_enjoy_models_safely(enjoy_module: Any) -> None:
     """rl_zoo3.enjoy builds its env, then calls ``ALGOS[algo].load(path, ...)`` without it: remember the env it
-    built and answer ``load`` with :func:`sb3_iobc.safe_load` on that env's spaces."""
+    built and answer ``load`` with :func:`sb3_iobc.safe_load` on that env's spaces (idempotent: the originals are
+    kept on the first call)."""
+    from rl_zoo3.utils import ALGOS, create_test_env
+
     from sb3_iobc.common.safe_load import safe_load
 
-    create_test_env = enjoy_module.create_test_env
     built: list[Any] = []
 
     def remember_env(*args: Any, **kwargs: Any) -> Any:
@@ -402,20 +431,22 @@ def _load_enjoy_models_safely(enjoy_module: Any) -> None:
         return env
 
     class SafeLoading:
+        """Stands in for an algorithm class in rl_zoo3.enjoy's ``ALGOS``: only ``load`` is used there."""
+
         def __init__(self, algorithm: type) -> None:
             self.algorithm = algorithm
 
         def load(self, path: Any, env: Any = None, **kwargs: Any) -> Any:
             return safe_load(path, env=env if env is not None else built[-1], algorithm=self.algorithm, **kwargs)
 
-    algos = dict(enjoy_module.ALGOS)
     vars(enjoy_module)["create_test_env"] = remember_env
-    vars(enjoy_module)["ALGOS"] = {name: SafeLoading(cls) for name, cls in algos.items()}
+    vars(enjoy_module)["ALGOS"] = {name: SafeLoading(cls) for name, cls in ALGOS.items()}
 
 
 class CheckedExperimentManager(ExperimentManager):
     """rl_zoo3's ExperimentManager with checked hyperparameters, ``-i`` models loaded safely, a resume that keeps
-    counting steps, and no empty run folder left behind by a run that failed before it saved anything."""
+    counting steps, and no empty run folder left behind by a run that failed before it saved anything. Under
+    ``torchrun`` each rank seeds its own envs and only rank 0 writes anything (docs/distributed.md)."""
 
     unsafe_load = False
 
@@ -446,6 +477,9 @@ class CheckedExperimentManager(ExperimentManager):
         return checked, saved
 
     def setup_experiment(self) -> Any:
+        distributed.init_distributed()  # before any model: on GPUs, "cuda" then means this rank's GPU
+        if distributed.is_distributed() and self.optimize_hyperparameters:
+            raise ConfigError("-optimize runs in one process (see docs/tuning.md); train the trial's values data-parallel")
         try:
             return super().setup_experiment()
         except BaseException:
@@ -454,6 +488,8 @@ class CheckedExperimentManager(ExperimentManager):
 
     def remove_unused_run_folder(self) -> None:
         """Delete this run's folder if the run saved no model in it (only rl-zoo's config files)."""
+        if not distributed.is_main_process():  # the folder is rank 0's, which may not have saved yet
+            return
         folder = Path(getattr(self, "save_path", "") or "")
         if not folder.name or not folder.is_dir() or any(folder.rglob("*.zip")):
             return
@@ -473,3 +509,43 @@ class CheckedExperimentManager(ExperimentManager):
         except BaseException:
             self.remove_unused_run_folder()
             raise
+
+    # ------------------------------------------------------------------ data parallel (docs/distributed.md)
+    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any, list[BaseCallback], Any]:
+        hyperparams, env_wrapper, callbacks, vec_env_wrapper = super()._preprocess_hyperparams(hyperparams)
+        if distributed.is_distributed():
+            callbacks = self._make_rank_aware(callbacks)
+        return hyperparams, env_wrapper, callbacks, vec_env_wrapper
+
+    def _make_rank_aware(self, callbacks: list[BaseCallback]) -> list[BaseCallback]:
+        """Once ``n_envs`` is known and before any env, callback or model is built: this rank's seed, and only rank 0
+        writes (run folder, monitor files, TensorBoard, checkpoints, evaluations, dashboards) or prints."""
+        self.seed = distributed.rank_seed(self.seed, self.n_envs)
+        if distributed.is_main_process():
+            # rl_zoo3 counts these in callback calls, one per step of this rank's envs; a step is world_size times that.
+            world = distributed.get_world_size()
+            self.save_freq = max(self.save_freq // world, 1) if self.save_freq > 0 else self.save_freq
+            self.eval_freq = max(self.eval_freq // world, 1) if self.eval_freq > 0 else self.eval_freq
+            return callbacks
+        self.tensorboard_log, self.verbose, self.show_progress, self.save_freq, self.eval_freq = None, 0, False, -1, -1
+        return [c for c in callbacks if not isinstance(c, DashboardCallback)]
+
+    def create_log_folder(self) -> None:
+        if distributed.is_main_process():
+            super().create_log_folder()
+
+    def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> Any:
+        return super().create_envs(n_envs, eval_env=eval_env, no_log=no_log or not distributed.is_main_process())
+
+    def create_callbacks(self) -> None:
+        super().create_callbacks()
+        if distributed.is_distributed():
+            self.callbacks = [_AllRanksProgressBar() if type(c) is ProgressBarCallback else c for c in self.callbacks]
+
+    def _save_config(self, saved_hyperparams: dict[str, Any]) -> None:
+        if distributed.is_main_process():
+            super()._save_config(saved_hyperparams)
+
+    def save_trained_model(self, model: Any) -> None:
+        if distributed.is_main_process():
+            super().save_trained_model(model)
