@@ -6,6 +6,16 @@ theme:
   features:
     - navigation.sections
     - content.code.copy
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          options:
+            docstring_style: sphinx
+            show_source: false
+            show_root_heading: true
+            heading_level: 3
 markdown_extensions:
   - admonition
   - tables
@@ -25,7 +35,13 @@ nav:
       - IOBCRecurrentPPO: algorithm.md
       - Token policy: policy.md
       - Curriculum: curriculum.md
+  - Your own env:
+      - Bring your own env and guide: bring_your_own_env.md
+      - Env protocols: protocols.md
+  - API reference: api.md
   - Running experiments:
       - Zoo, CLI and TensorBoard: zoo.md
+      - Tuning: tuning.md
+      - Safety: safety.md
       - Results: results.md
       - Benchmarks: benchmarks.md

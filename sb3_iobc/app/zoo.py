@@ -20,6 +20,8 @@ Safety, where rl_zoo3 is lax:
 
 from __future__ import annotations
 
+import argparse
+import ast
 import importlib
 import inspect
 import math
@@ -384,6 +386,37 @@ class _SafeYaml:
     dump = staticmethod(yaml.dump)
 
 
+# ---------------------------------------------------------------------------------------------- command-line overrides
+def parse_override(text: str) -> tuple[str, Any]:
+    """``key:value`` as rl-zoo's ``--hyperparams`` / ``--env-kwargs`` take it; the value is a Python literal or else
+    a plain string.
+
+    rl-zoo ``eval``s the value; a literal is what configs need (numbers, booleans, lists, mappings) and runs nothing.
+    Strings come back as they are and are checked like a config's own (``n_steps:thirty`` fails in
+    :func:`check_values`, ``guides:{3:'evil:Guide'}`` in :func:`check_import_strings`).
+    """
+    key, sep, value = text.partition(":")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected key:value, got {text!r}")
+    try:
+        return key, ast.literal_eval(value)
+    except (ValueError, SyntaxError, MemoryError, RecursionError):
+        return key, value  # a name (a policy, 'lin_1e-3')
+
+
+class LiteralStoreDict(argparse.Action):
+    """rl_zoo3's ``StoreDict`` (``key:value`` pairs into a dict) without its ``eval``: values are :func:`parse_override`'s."""
+
+    def __call__(
+        self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option: Any = None
+    ) -> None:
+        try:
+            pairs = dict(parse_override(text) for text in values)
+        except argparse.ArgumentTypeError as exc:
+            parser.error(f"{option}: {exc}")
+        setattr(namespace, self.dest, pairs)
+
+
 # ---------------------------------------------------------------------------------------------- rl-zoo
 def register_with_rl_zoo(env_packages: Sequence[str] = (), unsafe_load: bool = False) -> None:
     """Add our algorithm names to rl_zoo3, import the env packages, and make rl_zoo3 check configs, load models
@@ -402,6 +435,7 @@ def register_with_rl_zoo(env_packages: Sequence[str] = (), unsafe_load: bool = F
     from rl_zoo3.utils import ALGOS
 
     from sb3_iobc.app.envs import import_env_packages
+    from sb3_iobc.app.tuning import register_samplers
 
     import_env_packages(env_packages)
     ALGOS.update(ALGO_NAMES)
@@ -409,6 +443,9 @@ def register_with_rl_zoo(env_packages: Sequence[str] = (), unsafe_load: bool = F
         ALGOS["ppo_lstm"] = DataParallelRecurrentPPO
     CheckedExperimentManager.unsafe_load = unsafe_load
     vars(rl_zoo3.train)["ExperimentManager"] = CheckedExperimentManager
+    register_samplers()  # -optimize: our samplers, and a manager (wrapping the one above) that gives trials their β decay
+    for module in (rl_zoo3.train, rl_zoo3.enjoy):  # --hyperparams / --env-kwargs: literals, never eval'd
+        vars(module)["StoreDict"] = LiteralStoreDict
     vars(rl_zoo3.enjoy)["yaml"] = _SafeYaml
     vars(rl_zoo3.utils)["yaml"] = _SafeYaml  # get_saved_hyperparams reads config.yml with yaml.UnsafeLoader
     if not unsafe_load:
