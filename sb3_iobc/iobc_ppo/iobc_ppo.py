@@ -24,6 +24,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import explained_variance
 
+from sb3_iobc.common import distributed
 from sb3_iobc.common.buffers import (
     IOBCRecurrentDictRolloutBuffer,
     IOBCRecurrentRolloutBuffer,
@@ -53,6 +54,10 @@ class IOBCRecurrentPPO(RecurrentPPO):
     ``"AutoregressiveLstmPolicy"``) are sb3-contrib's with the exact fused-LSTM training path and one-pass
     guide evaluation (:mod:`sb3_iobc.common.recurrent`). A policy class without ``evaluate_actions_with_guide``
     also works, at the cost of a second forward pass for the guide term.
+
+    Under ``torchrun`` it trains data-parallel (DD-PPO style, :mod:`sb3_iobc.common.distributed`): each rank steps
+    its own envs, gradients are averaged across ranks before every optimizer step, and ``num_timesteps`` counts the
+    steps of all ranks (docs/distributed.md).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -71,6 +76,7 @@ class IOBCRecurrentPPO(RecurrentPPO):
         self._last_guide: tuple[np.ndarray, np.ndarray] | None = None
         self._invalid_guides = 0
         self._guide_arrival_checked = False
+        self._other_ranks_envs = 0  # data parallel: env steps the other ranks add per step (docs/distributed.md)
         super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------ setup
@@ -100,6 +106,7 @@ class IOBCRecurrentPPO(RecurrentPPO):
     ) -> tuple[int, BaseCallback]:
         resets = reset_num_timesteps or self._last_obs is None
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        self._other_ranks_envs = distributed.setup_data_parallel(self)  # rank 0's weights everywhere; 0 in one process
         if resets or self._last_guide is None:
             self._refresh_guides_after_reset()
         return result
@@ -114,6 +121,7 @@ class IOBCRecurrentPPO(RecurrentPPO):
         """Called once per step right after ``env.step`` and before ``rollout_buffer.add``: stage the guide of the
         observation about to be stored, then read the guide of the new observation from this step's infos."""
         super()._update_info_buffer(infos, dones)
+        self.num_timesteps += self._other_ranks_envs  # the step count is global: the other ranks stepped as many envs
         if dones is None or self._last_guide is None:
             return
         self.rollout_buffer.stage_guide(*self._last_guide)  # type: ignore[attr-defined]
@@ -244,6 +252,7 @@ class IOBCRecurrentPPO(RecurrentPPO):
             approx_kl_divs = []
             for rollout_data in self.rollout_buffer.get(self.batch_size):
                 loss, approx_kl_div = self._minibatch_loss(rollout_data, clip_range, clip_range_vf, logs)  # type: ignore[arg-type]
+                approx_kl_div = distributed.mean_across_ranks(approx_kl_div)  # every rank must stop at the same minibatch
                 approx_kl_divs.append(approx_kl_div)
                 if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
                     continue_training = False
@@ -252,6 +261,7 @@ class IOBCRecurrentPPO(RecurrentPPO):
                     break
                 self.policy.optimizer.zero_grad()
                 loss.backward()
+                distributed.average_gradients(self.policy.parameters())  # before clipping: all ranks clip the same mean
                 th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
                 self.policy.optimizer.step()
             if epoch == 0:  # each rollout's impossible guide actions, counted once rather than once per epoch
@@ -328,7 +338,8 @@ class IOBCRecurrentPPO(RecurrentPPO):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_last_guide", "_invalid_guides", "_guide_arrival_checked"]
+        own = ["_last_guide", "_invalid_guides", "_guide_arrival_checked", "_other_ranks_envs"]
+        return [*super()._excluded_save_params(), *own]
 
     def save(self, path: Any, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None) -> None:
         """SB3's save, plus a plain-JSON ``safe_manifest`` field (the policy's class and kwargs by name), from which
