@@ -14,6 +14,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import TensorBoardOutputFormat
 
+from sb3_iobc.common import distributed
 from sb3_iobc.protocols import curriculum_env_attributes
 
 SCHEDULES = ("linear", "constant", "exponential")
@@ -41,7 +42,8 @@ class BetaScheduleCallback(BaseCallback):
     """Decays the IOBC weight ``model.iobc_beta`` before every ``train()`` (at the end of each rollout).
 
     β is a function of ``model.num_timesteps``, which is saved with the model, so a reloaded model resumes with
-    the right β. The paper decays β = 2 linearly to 0 over 40 M steps.
+    the right β. The paper decays β = 2 linearly to 0 over 40 M steps. In a data-parallel run ``num_timesteps``
+    counts the steps of all ranks (:mod:`sb3_iobc.common.distributed`), so β follows the global step count.
 
     :param decay_steps: environment steps (summed over envs) over which β reaches ``final_beta``
     :param initial_beta: β at step 0; ``None`` uses the model's ``iobc_beta_initial`` (its constructor's ``iobc_beta``)
@@ -178,6 +180,10 @@ class CurriculumCallback(BaseCallback):
     counts and the env step at which each level was reached. On a resumed ``learn()`` the distribution is re-applied
     and, if every env is at a fresh episode start, the envs are reset again so even the first episodes sample from it.
 
+    Data parallel (``torchrun``, docs/distributed.md): the curriculum is global. The episodes that end on each rank are
+    kept until the end of the rollout, then every rank records all ranks' episodes in the same order, so promotions
+    happen at rollout ends, on every rank at once, from the union of the ranks' episodes.
+
     TensorBoard (``curriculum/``): ``max_level``, ``win_rate/level_K``, ``performance_index`` (mean win rate over ALL
     levels, locked or unplayed levels counting 0: the paper's aggregated win rate), ``level_reached_at/level_K``,
     ``level_probability/level_K`` (the sampling distribution, every level), ``episodes/level_K`` (finished episodes
@@ -253,6 +259,8 @@ class CurriculumCallback(BaseCallback):
         # Wins needed for each window length, so that record() (called every episode) only compares two ints.
         self._required = [required_wins(n, promotion_threshold, confidence) for n in range(window + 1)]
         self._agreement: dict[int, list[int]] = {}  # level -> [steps where action == guide, guided steps], per rollout
+        # Data parallel only: this rollout's (step, env, level, won), recorded at its end over every rank's episodes.
+        self._pending: list[tuple[int, int, int, bool]] | None = None
 
     # ------------------------------------------------------------------ state on the model
     @property
@@ -283,6 +291,7 @@ class CurriculumCallback(BaseCallback):
                 "reached_at": {str(k): 0 for k in range(1, self.initial_levels + 1)},
             }
             self.model.curriculum_state = state  # type: ignore[attr-defined]
+        self._pending = [] if distributed.is_distributed() else None
 
     def _resolve_env_attributes(self) -> None:
         """Check the env is a CurriculumEnv, and take ``num_levels`` / ``guided_levels`` from it where not given."""
@@ -336,9 +345,12 @@ class CurriculumCallback(BaseCallback):
         infos = self.locals.get("infos", [])
         dones = self.locals.get("dones", np.zeros(len(infos), dtype=bool))
         self._count_guide_agreement(infos)
-        for done, info in zip(dones, infos, strict=False):
+        for i, (done, info) in enumerate(zip(dones, infos, strict=False)):
             if done and self.level_key in info and self.success_key in info:
-                self.record(int(info[self.level_key]), bool(info[self.success_key]))
+                if self._pending is not None:
+                    self._pending.append((self.n_calls, i, int(info[self.level_key]), bool(info[self.success_key])))
+                else:
+                    self.record(int(info[self.level_key]), bool(info[self.success_key]))
         return True
 
     def _count_guide_agreement(self, infos: list[dict[str, Any]]) -> None:
@@ -384,7 +396,7 @@ class CurriculumCallback(BaseCallback):
             state["max_level"] = top + 1
             state["reached_at"][str(top + 1)] = int(self.num_timesteps)
             window.clear()  # stale wins must not promote twice
-            if self.verbose:
+            if self.verbose and distributed.is_main_process():
                 print(
                     f"Curriculum: level {top} won {wins} of its last {n} episodes (win rate >= "
                     f"{self.promotion_threshold:.0%} at {self.confidence:.1%} confidence), "
@@ -417,7 +429,25 @@ class CurriculumCallback(BaseCallback):
             self.logger.record(f"iobc/guide_agreement/level_{level}", agreed / guided)
         self._agreement = {}
 
+    def _record_every_ranks_episodes(self) -> None:
+        """Data parallel: record the episodes of this rollout of ALL ranks, on every rank and in the same order (by
+        step, then rank, then env: as one process stepping every rank's envs would), so that every rank makes the
+        same promotions and sends its envs the same level distribution. Guide agreement counts are summed."""
+        gathered = distributed.gather_objects((self._pending, self._agreement))
+        self._pending, self._agreement = [], {}
+        self.num_timesteps = self.model.num_timesteps  # the global step count (reached_at), complete at the rollout's end
+        episodes = [(step, rank, env, level, won) for rank, (mine, _) in enumerate(gathered) for step, env, level, won in mine]
+        for *_, level, won in sorted(episodes):
+            self.record(level, won)
+        for _, agreement in gathered:
+            for level, (agreed, guided) in agreement.items():
+                counts = self._agreement.setdefault(level, [0, 0])
+                counts[0] += agreed
+                counts[1] += guided
+
     def _on_rollout_end(self) -> None:
+        if self._pending is not None:
+            self._record_every_ranks_episodes()
         self._log()
         self._log_guide_agreement()
 
