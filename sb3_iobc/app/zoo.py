@@ -36,7 +36,7 @@ from typing import Any
 import yaml
 from rl_zoo3.exp_manager import ExperimentManager
 from sb3_contrib import RecurrentPPO
-from stable_baselines3.common.callbacks import BaseCallback, ProgressBarCallback
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, ProgressBarCallback
 
 from sb3_iobc.common import distributed
 from sb3_iobc.iobc_ppo import IOBCRecurrentPPO
@@ -559,13 +559,16 @@ class CheckedExperimentManager(ExperimentManager):
         writes (run folder, monitor files, TensorBoard, checkpoints, evaluations, dashboards) or prints."""
         self.seed = distributed.rank_seed(self.seed, self.n_envs)
         if distributed.is_main_process():
-            # rl_zoo3 counts these in callback calls, one per step of this rank's envs; a step is world_size times that.
+            # These count callback calls, one per step of this rank's envs, and a step is world_size times that.
             world = distributed.get_world_size()
             self.save_freq = max(self.save_freq // world, 1) if self.save_freq > 0 else self.save_freq
             self.eval_freq = max(self.eval_freq // world, 1) if self.eval_freq > 0 else self.eval_freq
+            for callback in callbacks:
+                if isinstance(callback, CheckpointCallback):
+                    callback.save_freq = max(callback.save_freq // world, 1)
             return callbacks
         self.tensorboard_log, self.verbose, self.show_progress, self.save_freq, self.eval_freq = None, 0, False, -1, -1
-        return [c for c in callbacks if not isinstance(c, DashboardCallback)]
+        return [c for c in callbacks if not isinstance(c, DashboardCallback | CheckpointCallback)]
 
     def create_log_folder(self) -> None:
         if distributed.is_main_process():
