@@ -1,6 +1,7 @@
 """The ``sb3-iobc`` command: train, evaluate, watch, compare.
 
     sb3-iobc train                      # the CPU-sized IOBC run on ReLeGSim-Small-v0, progress bar, TensorBoard in runs/
+    sb3-iobc train --nproc 2            # the same, data-parallel in 2 processes (torchrun; docs/distributed.md)
     sb3-iobc evaluate logs/iobc_ppo_lstm/ReLeGSim-Small-v0_1/ReLeGSim-Small-v0.zip --levels 1 2 3
     sb3-iobc evaluate cartpole.zip --env CartPole-v1 --stochastic
     sb3-iobc watch --guide flank --level 3 --out flank.gif
@@ -17,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
 import sys
 import zipfile
 from collections.abc import Sequence
@@ -162,6 +165,8 @@ def cmd_train(args: argparse.Namespace, extra: list[str]) -> int:
         raise UsageError(f"--timesteps must be at least 1, got {args.timesteps} (leave it out for the config's budget)")
     if args.seed < 0:
         raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    if args.nproc < 1:
+        raise UsageError(f"--nproc must be at least 1, got {args.nproc}")
     argv = ["--algo", args.algo, "--env", args.env, "-tb", args.tensorboard_log, "-f", args.log_folder]
     argv += ["--seed", str(args.seed), "--eval-freq", str(args.eval_freq)]
     if args.timesteps:
@@ -180,7 +185,36 @@ def cmd_train(args: argparse.Namespace, extra: list[str]) -> int:
         argv += ["--env-package", package]
     for module in args.trust_module:
         argv += ["--trust-module", module]
+    if args.nproc > 1:
+        return run_torchrun(args.nproc, [*argv, *extra])
     return zoo_train([*argv, *extra])
+
+
+def torchrun_command(nproc: int, train_argv: Sequence[str]) -> list[str]:
+    """``torchrun --standalone --nproc_per_node N -m sb3_iobc.train ARGS`` (torchrun of this Python), with
+    ``--num-threads 1`` unless ``ARGS`` has ``--num-threads``: the ranks share this machine's cores."""
+    argv = list(train_argv)
+    if not any(a == "--num-threads" or a.startswith("--num-threads=") for a in argv):
+        argv += ["--num-threads", "1"]
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(nproc)]
+    return [*torchrun, "-m", "sb3_iobc.train", *argv]
+
+
+def run_torchrun(nproc: int, train_argv: Sequence[str]) -> int:
+    """``sb3-iobc train --nproc N``: check the config here (one error line, not N), then run the ranks with torchrun."""
+    from sb3_iobc.app.train import own_arguments, zoo_argv
+    from sb3_iobc.app.zoo import register_with_rl_zoo
+
+    own, rest = own_arguments(train_argv)
+    trust_modules(*own.trust_module)
+    register_with_rl_zoo(own.env_package, unsafe_load=own.unsafe_load)
+    zoo_argv(rest)
+    env = {"OMP_NUM_THREADS": "1", **os.environ}  # set, torchrun does not warn that it sets it
+    process = subprocess.Popen(torchrun_command(nproc, train_argv), env=env)
+    try:
+        return process.wait()
+    except KeyboardInterrupt:  # torchrun got the Ctrl-C too: it stops the ranks (rank 0 saves, as rl-zoo does)
+        return process.wait()
 
 
 def evaluate_model(
@@ -377,6 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", default=None, help="a saved .zip to continue (steps, β and level continue)")
     p.add_argument("--unsafe-load", action="store_true", help=UNSAFE_HELP)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--nproc", type=int, default=1, help="data-parallel ranks on this machine (torchrun; docs/distributed.md)")
     p.add_argument("--env-package", action="append", default=[], help="import this package first (registers its envs)")
     p.add_argument("--trust-module", action="append", default=[], help="let configs name classes of this module")
     p.set_defaults(func=cmd_train)
@@ -401,6 +436,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("compare", help="IOBC vs baseline over seeds (arguments: sb3-iobc compare --help)", add_help=False)
     p.set_defaults(func=cmd_compare)
+
+    from sb3_iobc.app.play import cmd_play
+    from sb3_iobc.app.report import add_report_arguments, cmd_report
+
+    p = sub.add_parser("play", help="play ReLeGSim in the browser, against its defender or an agent, or watch agents")
+    p.add_argument("--model", default=None, help="a saved .zip that plays the attacker (defender and watch modes)")
+    p.add_argument("--guide", choices=["move", "flank", "random"], default=None, help="a ReLeGSim guide plays instead")
+    p.add_argument("--level", type=int, default=1, help="the level the page opens on")
+    p.add_argument("--map-size", type=int, default=32, help="cells a side (the model's; ReLeGSim-Small-v0 has 32)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--host", default="127.0.0.1", help="interface to listen on (default: this machine only)")
+    p.add_argument("--stochastic", action="store_true", help="the model samples its sentences")
+    p.add_argument("--unsafe-load", action="store_true", help=UNSAFE_HELP)
+    p.set_defaults(func=cmd_play)
+
+    p = sub.add_parser("report", help="an HTML evaluation report of models and the guides over levels and scenario sets")
+    add_report_arguments(p)
+    p.set_defaults(func=cmd_report)
     return parser
 
 

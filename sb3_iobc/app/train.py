@@ -11,6 +11,8 @@ sees the arguments:
 * ``--unsafe-load``: ``-i MODEL.zip`` is loaded with SB3's ``load`` (which unpickles the file) instead of
   :func:`sb3_iobc.safe_load`: for files you trust only.
 
+Under ``torchrun`` (or ``sb3-iobc train --nproc N``) it trains data-parallel: docs/distributed.md.
+
 Plain ``python -m rl_zoo3.train`` cannot see ``iobc_ppo_lstm``: rl_zoo3 only knows the algorithms in its own
 ``ALGOS`` table.
 """
@@ -18,10 +20,12 @@ Plain ``python -m rl_zoo3.train`` cannot see ``iobc_ppo_lstm``: rl_zoo3 only kno
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
 from sb3_iobc.app.zoo import ConfigError, default_config_file, load_config, register_with_rl_zoo, trust_modules
+from sb3_iobc.common.distributed import is_main_process
 
 
 def own_arguments(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
@@ -61,6 +65,8 @@ def zoo_argv(argv: Sequence[str]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    if not is_main_process():  # data parallel (torchrun): rank 0 speaks for the run; every rank's errors reach stderr
+        sys.stdout = open(os.devnull, "w")
     own, rest = own_arguments(sys.argv[1:] if argv is None else argv)
     try:
         trust_modules(*own.trust_module)
