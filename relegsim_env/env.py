@@ -38,7 +38,7 @@ from relegsim_env.core.scenario import (
 from relegsim_env.core.sim import Simulation
 from relegsim_env.core.terrain import FIELD_TYPES, FOREST, HILL, ROAD, URBAN, WATER, Terrain
 from relegsim_env.errors import ReLeGSimError, ReLeGSimTypeError, TerrainError, integer, real
-from relegsim_env.language import Language
+from relegsim_env.language import ROW_VERB, Language
 from relegsim_env.render import render_frame
 
 IMAGE_CHANNELS: tuple[str, ...] = (
@@ -447,6 +447,36 @@ class ReLeGSimEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), terminated, False, info
+
+    # ------------------------------------------------------------------ a commanded defender
+    def defender_token_mask(self) -> np.ndarray:
+        """The token mask for the defender's orders (same language, seen from the defender's side): ``own_entity``
+        is a living defender (the first ``MAX_OWN_UNITS``, the grammar's own numbers), ``enemy_entity`` an attacking
+        unit that the defenders detect; no support calls, no ``scan`` or ``recharge`` (the attacker's only)."""
+        sim = self.sim
+        if sim is None:
+            raise ResetNeeded("call reset() before defender_token_mask()")
+        alive = [e.index for e in sim.enemies if e.alive and e.index < MAX_OWN_UNITS]
+        seen = np.flatnonzero(sim.defender_sees() & (sim.ints[: sim.n_own, rules.ALIVE] != 0)).tolist()
+        mask = self.language.mask_from(alive, seen, [])
+        vocab = self.language.vocab
+        mask[ROW_VERB, [vocab["scan"], vocab["recharge"]]] = 0
+        return mask
+
+    def order_defender(self, action: np.ndarray) -> tuple[int, int]:
+        """Give the defender a sentence of orders, to carry out in the next :meth:`step` (call it before each step).
+
+        The first call replaces the scripted defence for the rest of the episode; a reset brings it back. Commands
+        are checked against :meth:`defender_token_mask` as the attacker's are against its mask.
+
+        :param action: a token sentence of length L, as the attacker's action
+        :return: the invalid commands (grammar or mask broken) and the impossible ones, as ``step`` counts them
+        """
+        sim = self.sim
+        if sim is None or sim.outcome is not None:
+            raise ResetNeeded("order_defender() needs a running episode: call reset() first")
+        commands, invalid = self.language.parse(action, self.defender_token_mask())
+        return invalid, sim.order_defender(commands)
 
     def _check_terrain(self, levels: Iterable[int]) -> None:
         """Check once per level that every scenario the generator may draw on the override terrain is playable."""

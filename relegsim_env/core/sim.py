@@ -227,6 +227,8 @@ class Simulation:
         self.visible = np.ones((n, n), dtype=bool)
         self.hold_count = 0
         self.outcome: str | None = None  # "win" / "loss"
+        # False once the defender takes orders (:meth:`order_defender`): its scripted decisions stop for the episode.
+        self.defender_scripted = True
         self.flank_offset = max(4, n // 8)
         t = self.terrain
         self._sight = (t.concealment, t.los_block, t.elevation)
@@ -338,6 +340,59 @@ class Simulation:
             u.order_args = (u.x, u.y)
         return True
 
+    # ------------------------------------------------------------------ a commanded defender (people play it)
+    def defender_sees(self) -> np.ndarray:
+        """``(n_own,)`` bool: the attacker's units that some living defender detects now (the defender's picture)."""
+        if not self.enemies:
+            return np.zeros(self.n_own, dtype=bool)
+        finds = self._contacts()[3]  # (enemy, own)
+        alive = self.ints[self._enemy_rows, rules.ALIVE] != 0
+        return np.asarray(finds[alive].any(axis=0), dtype=bool)
+
+    def order_defender(self, commands: list[Command]) -> int:
+        """Orders for the defender in the attacker's language from its own side: ``own_entity`` is a defender,
+        ``enemy_entity`` an attacking unit. The first call ends the scripted defence for this episode (the
+        defenders then keep their last orders). Support calls, ``scan`` and ``recharge`` are the attacker's only.
+
+        :return: how many orders were impossible in the current state (and were skipped)
+        """
+        self.defender_scripted = False
+        sees = self.defender_sees()
+        invalid = 0
+        for cmd in commands:
+            if not isinstance(cmd, UnitCommand) or not (0 <= cmd.unit < len(self.enemies)):
+                invalid += 1
+                continue
+            u = self.enemies[cmd.unit]
+            if not u.alive or cmd.verb in ("scan", "recharge"):
+                invalid += 1
+                continue
+            u.posture, u.waypoint = NORMAL, None
+            if cmd.verb == "move":
+                if cmd.side is not None:
+                    seen = [a for a in self.own if a.alive and sees[a.index]]
+                    near = min(seen, key=u.distance) if seen else None
+                    objective = near.cell if near is not None else self.scenario.target_center
+                    tx, ty = self.flank_point(u, objective, cmd.side)
+                elif cmd.x is not None and cmd.y is not None and 0 <= cmd.x < self.size and 0 <= cmd.y < self.size:
+                    tx, ty = self.terrain.nearest_passable(cmd.x, cmd.y)
+                else:
+                    invalid += 1
+                    continue
+                u.order, u.order_args = MOVE, (tx, ty)
+            elif cmd.verb == "attack":
+                e = cmd.enemy
+                if e is None or not (0 <= e < self.n_own) or not self.own[e].alive or not sees[e]:
+                    invalid += 1
+                    continue
+                u.order, u.order_args = ATTACK, (self.own[e].row, 0)  # a defender's attack names the target's row
+                if cmd.side is not None:
+                    u.waypoint = self.flank_point(u, self.own[e].cell, cmd.side)
+            else:
+                u.order, u.posture = (OBSERVE, OBSERVING) if cmd.verb == "observe" else (HIDE, HIDDEN)
+                u.order_args = (u.x, u.y)
+        return invalid
+
     def _scan(self, u: Unit) -> None:
         """Active sweep: reveals enemies within twice the sensor range, through concealment and cover, this step."""
         u.ammo = max(0.0, u.ammo - SCAN_COST)
@@ -360,7 +415,7 @@ class Simulation:
         if self.outcome is not None:
             return
         self._arrivals()
-        if self.enemies:
+        if self.enemies and self.defender_scripted:
             rules.defender_orders(self.ints, self.floats, self.kinds, self.n_own, self._style, self.t, self.target_box,
                                   self._sight, self.terrain.cover, self.terrain.passable)  # fmt: skip
         rules.move(self.ints, self.floats, self.kinds, self.n_own, self.detected, self.last_known, self.known_mines,
