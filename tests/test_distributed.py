@@ -237,6 +237,27 @@ def test_rank_seed_gives_each_rank_its_own_env_seeds(monkeypatch: pytest.MonkeyP
     assert distributed.rank_seed(10, 4) == 18  # ranks 0, 1, 2: envs seeded 10-13, 14-17, 18-21
 
 
+def test_the_data_parallel_baseline_is_recurrent_ppo_at_beta_0(tmp_path: Path) -> None:
+    """``ppo_lstm`` under torchrun: IOBCRecurrentPPO's loop at β = 0; its files and RecurrentPPO's load either way."""
+    from sb3_contrib import RecurrentPPO
+
+    from sb3_iobc.app.zoo import DataParallelRecurrentPPO
+
+    with pytest.raises(ValueError, match="iobc_beta must be 0"):
+        DataParallelRecurrentPPO("MlpLstmPolicy", _env(0), iobc_beta=2.0)
+    baseline = DataParallelRecurrentPPO("MlpLstmPolicy", _env(0), n_steps=N_STEPS, batch_size=16, policy_kwargs=SMALL)
+    baseline.learn(N_ENVS * N_STEPS)
+    assert baseline.iobc_beta == 0.0 and "iobc/bc_loss" not in baseline.logger.name_to_value
+    baseline.save(tmp_path / "baseline.zip")
+    as_stock: Any = safe_load(tmp_path / "baseline.zip", env=_env(0), algorithm=RecurrentPPO)  # resumed in one process
+    as_stock.learn(N_ENVS * N_STEPS, reset_num_timesteps=False)
+    assert as_stock.num_timesteps == 2 * N_ENVS * N_STEPS
+    as_stock.save(tmp_path / "stock.zip")
+    again: Any = safe_load(tmp_path / "stock.zip", env=_env(0), algorithm=DataParallelRecurrentPPO)  # and in N again
+    assert type(again) is DataParallelRecurrentPPO and again.iobc_beta == 0.0
+    assert th.equal(_flat(again), _flat(as_stock))
+
+
 def test_train_nproc_runs_torchrun(monkeypatch: pytest.MonkeyPatch) -> None:
     from sb3_iobc.app import cli
 
