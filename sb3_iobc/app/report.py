@@ -240,7 +240,8 @@ def episode_gif(episode: Episode, map_size: int) -> str:
 
     from relegsim_env.env import ReLeGSimEnv
 
-    env = ReLeGSimEnv(map_size=map_size, scenario_set=episode.scenario_set, guided_levels=(), render_scale=4)
+    scale = max(2, 192 // map_size)
+    env = ReLeGSimEnv(map_size=map_size, scenario_set=episode.scenario_set, guided_levels=(), render_scale=scale)
     options: dict[str, Any] = {"level": episode.level}
     if episode.scenario_index is not None:
         options["scenario_index"] = episode.scenario_index
@@ -278,7 +279,8 @@ def write_html(rows: Sequence[Episode], path: Path, map_size: int, title: str, g
     summary = summarize(rows)
     parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title><style>"
              "body{font-family:system-ui,sans-serif;margin:1.5em;max-width:75em}table{border-collapse:collapse;"
-             "margin:.5em 0}td,th{border:1px solid #aaa;padding:.15em .5em;text-align:right}th{background:#eee}"
+             "margin:.5em 0}td,th{border:1px solid #aaa;padding:.15em .5em;text-align:right;white-space:nowrap}"
+             "th{background:#eee}"
              "td:first-child,td:nth-child(2){text-align:left}.gifs{display:flex;gap:1.5em}figure{margin:0}"
              "</style></head><body>", f"<h1>{html.escape(title)}</h1>",
              f"<p>{len(rows)} episodes on {map_size}-cell maps. Win rate with its 95 % Wilson interval; the other "
@@ -309,13 +311,13 @@ def write_html(rows: Sequence[Episode], path: Path, map_size: int, title: str, g
 
 
 def _gifs(rows: Sequence[Episode], map_size: int) -> str:
-    """A typical won and lost episode of the first agent (a model's deterministic play when there is a model)."""
-    first = (rows[0].agent, rows[0].play)
-    mine = [r for r in rows if (r.agent, r.play) == first]
+    """A typical won and a typical lost episode: of the first agent (a model's deterministic play when there is a
+    model) where it has one, else of the next agent that has."""
+    agents = list(dict.fromkeys((r.agent, r.play) for r in rows))
     figures = []
     for won in (True, False):
-        ep = typical(mine, won)
         label = "won" if won else "lost"
+        ep = next((e for a in agents if (e := typical([r for r in rows if (r.agent, r.play) == a], won))), None)
         if ep is None:
             figures.append(f"<figure><figcaption>no {label} episode</figcaption></figure>")
             continue
