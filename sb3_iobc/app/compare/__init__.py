@@ -2,6 +2,7 @@
 
     sb3-iobc compare --timesteps 40000 --seeds 0 1 2 --workers 2 --out experiments/out
     python -m sb3_iobc.app.compare ...   # the same command
+    sb3-iobc compare --backend ray --address HEAD:6379 --out /shared/out ...   # on a Ray cluster (docs/ray.md)
 
 Every run takes its hyperparameters from the zoo configs (``iobc_ppo_lstm.yml`` / ``ppo_lstm.yml``), built the way
 ``sb3-iobc train`` builds them, and applies only the variant's overrides (and ``--hyperparams`` / ``--policy-kwargs``).
@@ -10,7 +11,9 @@ kill in the middle of a write. The CPU scale is stated in the summary: β decays
 keeping the paper's ratios (Fig. 5: 100 M vs 300 M decay steps → 1 : 3; Fig. 6: β = 1 vs β = 4 with the same decay).
 
 One module per job: :mod:`.variants` (the arms), :mod:`.runner` (building and running one run, checkpoints,
-resume), :mod:`.summary` (table and ``summary.json``), :mod:`.plots` (figures), :mod:`.files` (atomic writes).
+resume), :mod:`.backends` (where the runs run: local processes, or Ray tasks with ``--backend ray``; the same runner
+and the same rows either way), :mod:`.summary` (table and ``summary.json``), :mod:`.plots` (figures), :mod:`.files`
+(atomic writes).
 Exit codes: 0 success, 1 a run failed (the others still run and are summarized), 2 bad arguments or configuration.
 """
 
@@ -21,11 +24,10 @@ import ast
 import json
 import os
 import sys
-import traceback
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
+from sb3_iobc.app.compare.backends import BackendError, RayOptions, import_ray, run_local, run_ray
 from sb3_iobc.app.compare.runner import CheckpointWarning, RunSpec, build, hyperparameters, run_one
 from sb3_iobc.app.compare.summary import summarize
 from sb3_iobc.app.compare.variants import ABLATIONS, MAIN, VARIANTS, Variant
@@ -58,6 +60,27 @@ def _override(text: str) -> tuple[str, Any]:
         return key, value  # a name (a policy, 'lin_1e-3'): checked like the config's own strings
 
 
+def _resource(text: str, *, zero: bool) -> float:
+    """A Ray resource amount: a number, positive (or zero where ``zero``), and whole above 1 as Ray requires."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (value >= 0 if zero else value > 0):  # written so that nan is refused too
+        raise argparse.ArgumentTypeError(f"must be {'zero or more' if zero else 'positive'}, got {value}")
+    if value > 1 and not value.is_integer():
+        raise argparse.ArgumentTypeError(f"above 1 Ray takes whole numbers only, got {value}")
+    return value
+
+
+def _cpus(text: str) -> float:
+    return _resource(text, zero=False)
+
+
+def _gpus(text: str) -> float:
+    return _resource(text, zero=True)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-iobc compare", description="IOBC vs baseline (and ablations) over seeds")
     parser.add_argument("--env", default="ReLeGSim-Small-v0", help="env id with entries in both zoo configs")
@@ -77,36 +100,46 @@ def _parser() -> argparse.ArgumentParser:
                         help="override hyperparameters of every run, as in train, e.g. n_envs:2 n_steps:32")  # fmt: skip
     parser.add_argument("--env-package", action="append", default=[], help="import this package first (registers its envs)")
     parser.add_argument("--trust-module", action="append", default=[], help="let configs name classes of this module")
+    backend = parser.add_argument_group("backend", "where the runs run (docs/ray.md); the results are the same")
+    backend.add_argument("--backend", choices=("local", "ray"), default="local",
+                         help="local: --workers processes here; ray: a Ray task per run (sb3-iobc[ray])")  # fmt: skip
+    backend.add_argument("--address", default=None, metavar="auto|HOST:PORT",
+                         help="ray: join this cluster (--out must be shared by its nodes); default: a local instance "
+                              "with --workers CPUs")  # fmt: skip
+    backend.add_argument("--cpus-per-run", type=_cpus, default=None, metavar="N", help="ray: CPUs per run (default 1)")
+    backend.add_argument("--gpus-per-run", type=_gpus, default=None, metavar="N",
+                         help="ray: GPUs per run, e.g. 0.5: two runs share a GPU (default 0)")  # fmt: skip
+    backend.add_argument("--runtime-env", default=None, metavar="JSON",
+                         help='ray: the workers\' runtime_env, e.g. \'{"pip": ["sb3-iobc[ray]"]}\'')  # fmt: skip
     return parser
 
 
-def _run_all(specs: Sequence[RunSpec], workers: int) -> list[str]:
-    """Run every spec (skipping finished ones); a failing run is reported and the others go on.
+RAY_ONLY = ("address", "cpus_per_run", "gpus_per_run", "runtime_env")
+"""Flags that mean something to the Ray backend only: given with ``--backend local`` they are an error, not ignored."""
 
-    :return: the stems of the runs that failed
-    """
-    failed = []
 
-    def report(spec: RunSpec, exc: BaseException) -> None:
-        traceback.print_exception(exc)
-        print(f"{spec.stem}: failed: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
-        failed.append(spec.stem)
-
-    if workers == 1:
-        for spec in specs:
-            try:
-                print(run_one(spec), flush=True)
-            except Exception as exc:
-                report(spec, exc)
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(run_one, spec): spec for spec in specs}
-            for future in as_completed(futures):
-                try:
-                    print(future.result(), flush=True)
-                except Exception as exc:
-                    report(futures[future], exc)
-    return failed
+def _ray_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> RayOptions | None:
+    """The Ray backend's options (None for the local backend); exits with a usage error on flags that do not fit."""
+    if args.backend == "local":
+        given = [f"--{name.replace('_', '-')}" for name in RAY_ONLY if getattr(args, name) is not None]
+        if given:
+            parser.error(f"{' '.join(given)} need(s) --backend ray")
+        return None
+    runtime_env = None
+    if args.runtime_env is not None:
+        try:
+            runtime_env = json.loads(args.runtime_env)
+        except json.JSONDecodeError as err:
+            parser.error(f"--runtime-env is not JSON: {err}")
+        if not isinstance(runtime_env, dict):
+            parser.error(f"--runtime-env must be a JSON object, got {args.runtime_env!r}")
+    return RayOptions(
+        address=args.address,
+        num_cpus=args.workers,
+        cpus_per_run=1.0 if args.cpus_per_run is None else args.cpus_per_run,
+        gpus_per_run=0.0 if args.gpus_per_run is None else args.gpus_per_run,
+        runtime_env=runtime_env,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -119,10 +152,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--policy-kwargs is not JSON: {err}")
     if not isinstance(policy_kwargs, dict):
         parser.error(f"--policy-kwargs must be a JSON object, got {args.policy_kwargs!r}")
+    ray_options = _ray_options(parser, args)
+    out = args.out
+    if ray_options is not None:
+        # Tasks run elsewhere (another node, or Ray's working_dir copy): a relative folder would be relative to theirs.
+        out = os.path.abspath(out)
     variants = list(dict.fromkeys([*args.variants, *([v.name for v in ABLATIONS] if args.ablations else [])]))
     extra = dict(args.hyperparams)
     specs = [
-        RunSpec(v, s, args.timesteps, args.env, args.out, args.checkpoint_every, extra=extra, policy_kwargs=policy_kwargs,
+        RunSpec(v, s, args.timesteps, args.env, out, args.checkpoint_every, extra=extra, policy_kwargs=policy_kwargs,
                 env_packages=tuple(args.env_package), trusted_modules=tuple(args.trust_module))
         for v in variants
         for s in args.seeds
@@ -130,14 +168,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     failed: list[str] = []
     if not args.summary_only:
         try:
+            if ray_options is not None:
+                import_ray()  # missing Ray is one line here, before the config checks
             for spec in specs:  # fail fast on a bad config or override, before starting any run
                 hyperparameters(spec)
-        except ConfigError as exc:
+        except (ConfigError, BackendError) as exc:
             print(f"sb3-iobc compare: error: {exc}", file=sys.stderr)
             return 2
-        failed = _run_all(specs, args.workers)
+        # run_one is looked up here, at call time, so that a test's stand-in for it is what runs.
+        if ray_options is None:
+            failed = run_local(specs, run_one, args.workers)
+        else:
+            try:
+                failed = run_ray(specs, run_one, ray_options)
+            except BackendError as exc:  # no cluster at --address: nothing has run
+                print(f"sb3-iobc compare: error: {exc}", file=sys.stderr)
+                return 2
     try:
-        summary = summarize(args.out)
+        summary = summarize(out)
     except FileNotFoundError as exc:
         print(f"sb3-iobc compare: error: {exc}", file=sys.stderr)
         return 1
