@@ -12,7 +12,7 @@ $(STAMP): setup.cfg pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# The CPU build of torch first: an unpinned torch would pull a multi-GB CUDA build.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e ".[tests,docs,plots,bench,video,tune,minigrid]"
+	$(PY) -m pip install --quiet -e ".[tests,docs,plots,bench,video,tune,minigrid,ray]"
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -42,6 +42,7 @@ nav:
   - Running experiments:
       - Zoo, CLI and TensorBoard: zoo.md
       - Tuning: tuning.md
+      - Ray: ray.md
       - Safety: safety.md
       - Results: results.md
       - Benchmarks: benchmarks.md
