@@ -41,6 +41,7 @@ nav:
   - API reference: api.md
   - Running experiments:
       - Zoo, CLI and TensorBoard: zoo.md
+      - Data-parallel training: distributed.md
       - Tuning: tuning.md
       - Ray: ray.md
       - Safety: safety.md
