@@ -1,14 +1,16 @@
 """``sb3-iobc play``: the defender's orders in the env, the game without the web, and the page in headless Chromium.
 
 The browser tests need Playwright (``pip install playwright``) and Debian's ``chromium`` at ``/usr/bin/chromium``;
-they skip without them. Screenshots of each mode go to ``docs/img/play_*.png`` (used by ``docs/play.md``).
+they skip without them. With ``SB3_IOBC_SCREENSHOTS=docs/img`` they save the screenshots of ``docs/play.md``.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import socket
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -29,7 +31,9 @@ from sb3_iobc.app.play.server import PlayConfig, create_app, handle
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
-DOCS_IMG = Path(__file__).resolve().parents[1] / "docs" / "img"
+# The docs' screenshots: SB3_IOBC_SCREENSHOTS=docs/img pytest tests/test_play.py tests/test_report.py (else a temp folder,
+# so that a test run leaves the repository as it was).
+DOCS_IMG = Path(os.environ.get("SB3_IOBC_SCREENSHOTS") or tempfile.mkdtemp(prefix="sb3-iobc-shots-"))
 
 
 # ---------------------------------------------------------------------------------------------- the env's addition
@@ -194,7 +198,7 @@ def test_a_person_wins_level_1_by_typing_the_guide_sentences(page: Any, server: 
     assert "WON" in page.inner_text("#status")
     assert page.inner_text("#scores tbody").split()[:4] == ["attacker", "1", "1", "0"]
     page.wait_for_function("document.getElementById('map').dataset.drawnT === String(window.playState.t)")
-    DOCS_IMG.mkdir(exist_ok=True)
+    DOCS_IMG.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(DOCS_IMG / "play_attacker.png"))
 
 
@@ -322,3 +326,19 @@ def test_watch_mode_with_a_model_and_its_value_map(page: Any, server: tuple[str,
         page.screenshot(path=str(DOCS_IMG / "play_watch_value_map.png"))
     finally:
         config.opponent = guide
+
+
+def test_other_sites_cannot_open_the_websocket() -> None:
+    from starlette.testclient import TestClient
+    from starlette.websockets import WebSocketDisconnect
+
+    client = TestClient(create_app(PlayConfig(Opponent(), level=1)))
+    with client.websocket_connect("/ws", headers={"origin": "http://testserver"}) as ws:
+        assert ws.receive_json()["type"] == "hello"
+    with pytest.raises(WebSocketDisconnect), client.websocket_connect("/ws", headers={"origin": "http://evil.example"}) as ws:
+        ws.receive_json()
+
+
+def test_on_the_fixed_sets_the_seed_picks_the_scenario() -> None:
+    assert Game("attacker", 2, "validation", seed=33).scenario_index == 1
+    assert Game("attacker", 2, "operations", seed=3, scenario_index=7).scenario_index == 7

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import csv
+import os
 import re
 import shutil
 from pathlib import Path
@@ -77,8 +78,8 @@ def test_the_report_opens_in_chromium(report: Path) -> None:
         widths = page.eval_on_selector_all("img", "imgs => imgs.map(i => i.complete ? i.naturalWidth : -1)")
         assert widths and all(w > 0 for w in widths)
         assert page.locator("img.episode").count() == 2 * 2  # a won (the guide's) and a lost one per set and level
-        docs_img = Path(__file__).resolve().parents[1] / "docs" / "img"
-        page.screenshot(path=str(docs_img / "report.png"))
+        if os.environ.get("SB3_IOBC_SCREENSHOTS"):  # the docs' screenshot (see tests/test_play.py)
+            page.screenshot(path=str(Path(os.environ["SB3_IOBC_SCREENSHOTS"]) / "report.png"))
         browser.close()
 
 

@@ -279,7 +279,7 @@ def write_html(rows: Sequence[Episode], path: Path, map_size: int, title: str, g
     summary = summarize(rows)
     parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title><style>"
              "body{font-family:system-ui,sans-serif;margin:1.5em;max-width:75em}table{border-collapse:collapse;"
-             "margin:.5em 0}td,th{border:1px solid #aaa;padding:.15em .5em;text-align:right;white-space:nowrap}"
+             "margin:.5em 0}td,th{border:1px solid #aaa;padding:.15em .5em;text-align:right}td{white-space:nowrap}"
              "th{background:#eee}"
              "td:first-child,td:nth-child(2){text-align:left}.gifs{display:flex;gap:1.5em}figure{margin:0}"
              "</style></head><body>", f"<h1>{html.escape(title)}</h1>",

@@ -19,7 +19,7 @@ import numpy as np
 
 from relegsim_env.core import rules
 from relegsim_env.core.rules import LAST_KNOWN_DECAY
-from relegsim_env.core.scenario import SCENARIO_SETS
+from relegsim_env.core.scenario import SCENARIO_SETS, VALIDATION_SCENARIOS_PER_LEVEL
 from relegsim_env.core.terrain import COLORS
 from relegsim_env.env import ReLeGSimEnv
 from relegsim_env.language import STATE_NAMES, X_VAL, Y_VAL
@@ -66,7 +66,7 @@ class Game:
     :param seed: the reset seed (with the level and the sentences, it reproduces the episode)
     :param map_size: cells a side
     :param opponent: the agent that plays the attacker in ``defender`` and ``watch`` modes
-    :param scenario_index: a fixed scenario (validation / operations sets only)
+    :param scenario_index: a fixed scenario of the validation / operations sets (default: the seed modulo 32)
     :param replay: a saved episode (see :meth:`episode`) to play in ``watch`` mode instead of the opponent
     """
 
@@ -86,7 +86,11 @@ class Game:
         if scenario_set not in SCENARIO_SETS:
             raise GameError(f"scenario set must be one of {SCENARIO_SETS}, got {scenario_set!r}")
         self.mode, self.level, self.scenario_set, self.seed = mode, int(level), scenario_set, int(seed)
-        self.scenario_index = scenario_index if scenario_set != "train" else None
+        # On the fixed sets the seed picks the scenario unless one is named (a seeded reset alone starts at scenario 0).
+        if scenario_set == "train":
+            self.scenario_index = None
+        else:
+            self.scenario_index = seed % VALIDATION_SCENARIOS_PER_LEVEL if scenario_index is None else scenario_index
         self.opponent = opponent or Opponent()
         self.replay = replay
         if mode != "attacker" and replay is None and self.opponent.model is None and self.opponent.guide is None:

@@ -11,6 +11,7 @@ import asyncio
 import json
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from starlette.applications import Starlette
 from starlette.responses import FileResponse
@@ -92,6 +93,11 @@ def create_app(config: PlayConfig) -> Starlette:
         return FileResponse(STATIC / "index.html")
 
     async def ws(websocket: WebSocket) -> None:
+        # Browsers let any site open a websocket to localhost: only the page this server sent may play.
+        origin = websocket.headers.get("origin")
+        if origin is not None and urlsplit(origin).netloc != websocket.headers.get("host"):
+            await websocket.close(code=1008)
+            return
         await websocket.accept()
         terrain = [[f.name, "#{:02x}{:02x}{:02x}".format(*f.color)] for f in FIELD_TYPES]
         hello = {"type": "hello", "modes": list(MODES), "levels": NUM_LEVELS, "scenario_sets": list(SCENARIO_SETS),

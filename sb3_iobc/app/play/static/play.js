@@ -80,6 +80,7 @@ function showState(state) {
   showLog(state.step_index);
   if (state.done && !counted && state.mode !== "watch") { countScore(state); counted = true; }
   if (state.done) stopPlaying();
+  else if (playTimer) playTimer = setTimeout(() => { if (playTimer) send({ op: "step" }); }, 200); // next after this one
   if (!watch) { input.disabled = state.done; requestCompletion(); }
 }
 
@@ -243,7 +244,7 @@ function submit() {
 }
 
 // ------------------------------------------------------------------ watch mode and episodes
-function stopPlaying() { if (playTimer) { clearInterval(playTimer); playTimer = null; } $("playpause").textContent = "play"; }
+function stopPlaying() { if (playTimer) { clearTimeout(playTimer); playTimer = null; } $("playpause").textContent = "play"; }
 
 function download(data) {
   window.lastEpisode = data;
@@ -273,7 +274,7 @@ $("rewind").onclick = () => { stopPlaying(); send({ op: "rewind" }); };
 $("playpause").onclick = () => {
   if (playTimer) return stopPlaying();
   $("playpause").textContent = "pause";
-  playTimer = setInterval(() => send({ op: "step" }), 250);
+  playTimer = setTimeout(() => send({ op: "step" }), 0); // each answer schedules the next step: no backlog
 };
 $("overlay").onchange = () => send({ op: "overlay", on: $("overlay").checked });
 $("save").onclick = () => send({ op: "save" });
