@@ -294,6 +294,9 @@ def test_watch_mode_shows_the_models_value_and_value_map(tiny_model: Any) -> Non
     assert isinstance(state["value"], float) and state["overlay"] and state["sentence"]
     values = game.value_map()
     assert values is not None and values.shape == (32, 32) and 0 <= values.min() <= values.max() <= 1
+    defence = Game("defender", 3, seed=0, opponent=Opponent(model=tiny_model))  # a model attacks, a person defends
+    state = defence.play("own_entity 0 hide")
+    assert state["last"]["defender_invalid"] == 0 and state["t"] == 1 and defence.episode()["defender_sentences"]
 
 
 def test_watch_mode_steps_pauses_and_rewinds(page: Any, server: tuple[str, PlayConfig]) -> None:
