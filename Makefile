@@ -5,14 +5,14 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?= -n 2
 
-.PHONY: install test pytest lint type format docs bench train wheel-smoke clean
+.PHONY: install browser test pytest lint type format docs bench train wheel-smoke clean
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	# The CPU build of torch first: an unpinned torch would pull a multi-GB CUDA build.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e ".[tests,docs,plots,bench,video,tune,minigrid,ray]"
+	$(PY) -m pip install --quiet -e ".[tests,docs,plots,bench,video,tune,minigrid,ray,play]"
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -24,8 +24,14 @@ lint: install
 type: install
 	$(VENV)/bin/mypy
 
+# The browser tests (tests/test_play.py, tests/test_report.py) drive Debian's chromium (Playwright's own browser
+# download is not reachable from here); installed when missing, and the tests skip if that is impossible.
+browser:
+	command -v chromium >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null) \
+		|| echo "warning: could not install chromium; the browser tests will be skipped"
+
 # pytest exits 5 when it collected no test: that is a failure here too (any non-zero status stops make).
-pytest: install
+pytest: install browser
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 test: lint type pytest wheel-smoke

@@ -41,6 +41,8 @@ nav:
   - API reference: api.md
   - Running experiments:
       - Zoo, CLI and TensorBoard: zoo.md
+      - Playing in the browser: play.md
+      - Evaluation reports: report.md
       - Data-parallel training: distributed.md
       - Tuning: tuning.md
       - Ray: ray.md

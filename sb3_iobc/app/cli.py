@@ -1,4 +1,4 @@
-"""The ``sb3-iobc`` command: train, evaluate, watch, compare.
+"""The ``sb3-iobc`` command: train, evaluate, watch, compare, play, report.
 
     sb3-iobc train                      # the CPU-sized IOBC run on ReLeGSim-Small-v0, progress bar, TensorBoard in runs/
     sb3-iobc train --nproc 2            # the same, data-parallel in 2 processes (torchrun; docs/distributed.md)
@@ -6,12 +6,15 @@
     sb3-iobc evaluate cartpole.zip --env CartPole-v1 --stochastic
     sb3-iobc watch --guide flank --level 3 --out flank.gif
     sb3-iobc compare --timesteps 40000 --seeds 0 1 2
+    sb3-iobc play --guide flank --level 3         # the browser game on http://127.0.0.1:8000/ (docs/play.md)
+    sb3-iobc report model.zip --levels 1 2 3      # an HTML evaluation report (docs/report.md)
 
 ``evaluate`` and ``watch`` work on any registered env id (``--env-package mypkg`` imports a package that registers
 more, like rl-zoo's ``--gym-packages``). Levels (``--levels``, ``--level``) need a curriculum env
 (:class:`sb3_iobc.protocols.CurriculumEnv`); frames come from the env's own ``render()``.
 
-Exit codes: 0 success, 2 bad arguments or configuration (the message names the argument, file or key).
+Exit codes: 0 success, 1 a ``compare`` run failed (the others finish), 2 bad arguments or configuration (the message
+names the argument, file or key).
 """
 
 from __future__ import annotations
