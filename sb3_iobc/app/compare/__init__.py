@@ -20,7 +20,6 @@ Exit codes: 0 success, 1 a run failed (the others still run and are summarized),
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import os
 import sys
@@ -31,7 +30,7 @@ from sb3_iobc.app.compare.backends import BackendError, RayOptions, import_ray, 
 from sb3_iobc.app.compare.runner import CheckpointWarning, RunSpec, build, hyperparameters, run_one
 from sb3_iobc.app.compare.summary import summarize
 from sb3_iobc.app.compare.variants import ABLATIONS, MAIN, VARIANTS, Variant
-from sb3_iobc.app.zoo import ConfigError
+from sb3_iobc.app.zoo import ConfigError, parse_override
 
 __all__ = ["CheckpointWarning", "RunSpec", "Variant", "build", "main", "run_one", "summarize"]
 
@@ -44,20 +43,6 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
     return value
-
-
-def _override(text: str) -> tuple[str, Any]:
-    """``key:value`` as rl-zoo's ``--hyperparams`` takes it; the value is a Python literal or else a plain string.
-
-    rl-zoo ``eval``s the value; a literal is what configs need (numbers, booleans, lists, mappings) and runs nothing.
-    """
-    key, sep, value = text.partition(":")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"expected key:value, got {text!r}")
-    try:
-        return key, ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-        return key, value  # a name (a policy, 'lin_1e-3'): checked like the config's own strings
 
 
 def _resource(text: str, *, zero: bool) -> float:
@@ -96,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--summary-only", action="store_true", help="only rebuild the table and plots")
     parser.add_argument("--policy-kwargs", default="{}", metavar="JSON",
                         help='merged into every run\'s policy_kwargs, e.g. \'{"spatial_head": false}\'')  # fmt: skip
-    parser.add_argument("--hyperparams", type=_override, nargs="+", default=[], metavar="KEY:VALUE",
+    parser.add_argument("--hyperparams", type=parse_override, nargs="+", default=[], metavar="KEY:VALUE",
                         help="override hyperparameters of every run, as in train, e.g. n_envs:2 n_steps:32")  # fmt: skip
     parser.add_argument("--env-package", action="append", default=[], help="import this package first (registers its envs)")
     parser.add_argument("--trust-module", action="append", default=[], help="let configs name classes of this module")
@@ -125,14 +110,7 @@ def _ray_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> R
         if given:
             parser.error(f"{' '.join(given)} need(s) --backend ray")
         return None
-    runtime_env = None
-    if args.runtime_env is not None:
-        try:
-            runtime_env = json.loads(args.runtime_env)
-        except json.JSONDecodeError as err:
-            parser.error(f"--runtime-env is not JSON: {err}")
-        if not isinstance(runtime_env, dict):
-            parser.error(f"--runtime-env must be a JSON object, got {args.runtime_env!r}")
+    runtime_env = None if args.runtime_env is None else _json_object(parser, args.runtime_env, "--runtime-env")
     return RayOptions(
         address=args.address,
         num_cpus=args.workers,
@@ -142,16 +120,22 @@ def _ray_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> R
     )
 
 
+def _json_object(parser: argparse.ArgumentParser, text: str, flag: str) -> dict[str, Any]:
+    """A flag's JSON object, or an argparse error naming the flag."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        parser.error(f"{flag} is not JSON: {err}")
+    if not isinstance(value, dict):
+        parser.error(f"{flag} must be a JSON object, got {text!r}")
+    return value
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``sb3-iobc compare`` (``argv``: the arguments after ``compare``; None: ``sys.argv``); returns the exit code."""
     parser = _parser()
     args = parser.parse_args(argv)
-    try:
-        policy_kwargs = json.loads(args.policy_kwargs)
-    except json.JSONDecodeError as err:
-        parser.error(f"--policy-kwargs is not JSON: {err}")
-    if not isinstance(policy_kwargs, dict):
-        parser.error(f"--policy-kwargs must be a JSON object, got {args.policy_kwargs!r}")
+    policy_kwargs = _json_object(parser, args.policy_kwargs, "--policy-kwargs")
     ray_options = _ray_options(parser, args)
     out = args.out
     if ray_options is not None:
