@@ -300,3 +300,86 @@ def test_guide_log_prob_in_one_pass_equals_evaluating_the_guide_alone() -> None:
     grad_alone = th.autograd.grad(guide_alone[:3].sum(), list(policy.decoder.parameters()), allow_unused=True)
     for a, b in zip(grad_one, grad_alone, strict=True):
         assert (a is None and b is None) or th.allclose(a, b, atol=1e-5)
+
+
+# ---------------------------------------------------------------------- reference implementations (issue #19)
+def _reference_per_token(dec: TokenDecoder, latent: th.Tensor, obs_mask: th.Tensor, tokens: th.Tensor, image: th.Tensor):
+    """The full computation as it stood before the speed work: every position of every sentence through the GRU,
+    the spatial features of every row in the default (NCHW) layout, the score map by ``einsum`` over gathered rows."""
+    assert dec.spatial is not None and dec.query is not None and dec.axes is not None
+    spatial = dec.spatial(image.float() * dec.spatial_scale)
+    states, columns = dec.walk(tokens)
+    allowed = dec._row_mask(dec._with_open_row(obs_mask), states)
+    bos = th.full((tokens.shape[0], 1), dec.vocab_size, dtype=th.long)
+    out = dec.gru(dec.embed(th.cat([bos, tokens[:, :-1]], dim=1)), th.tanh(dec.init(latent)).unsqueeze(0))[0]
+    log_p, entropy = [], []
+    for i in range(dec.length):
+        score = th.einsum("bk,bkyx->byx", dec.query(out[:, i]), spatial)
+        raw = dec.head(out[:, i]) + dec._coordinate_from_score(score, states[:, i], columns[:, i])
+        lp = th.log_softmax(th.where(allowed[:, i], raw, th.full_like(raw, -1e9)), dim=-1)
+        forced = allowed[:, i].sum(-1) <= 1
+        log_p.append(th.where(forced, 0.0, lp.gather(-1, tokens[:, i : i + 1]).squeeze(-1)))
+        entropy.append(th.where(forced, 0.0, -th.where(allowed[:, i], lp.exp() * lp, 0.0).sum(-1)))
+    return th.stack(log_p, 1).sum(1), th.stack(entropy, 1).sum(1)
+
+
+def test_compact_spatial_features_and_batched_scores_equal_the_reference() -> None:
+    """Features of the coordinate rows only, read through an index, score maps by one ``bmm``, channels-last
+    convolutions: log-probabilities, entropies and every gradient equal the reference computation."""
+    dec = _spatial_decoder(7)
+    mask = LANG.mask_from([0, 1, 2], [0, 1], ["artillery", "mines"])
+    batch = 96
+    obs_mask = th.as_tensor(mask[None].repeat(batch, 0)) > 0
+    latent = th.randn(batch, 8)
+    image = th.randint(0, 256, (batch, 3, 32, 32), dtype=th.uint8)
+    obs = {dec.spatial_key: image}
+    with th.no_grad():
+        tokens = dec.sample(latent, obs_mask, spatial=dec.spatial_features(obs))[0]
+    walked = dec.walk(tokens)
+    rows = dec.coordinate_rows(walked[0])
+    assert 0 < int(rows.sum()) < batch  # some sentences name a cell, some do not
+    compact = dec.compact_spatial_features(obs, rows)
+    assert compact is not None
+    assert compact[0].shape[0] == int(rows.sum()) and (compact[1][~rows] == -1).all()
+    lp, ent = dec.evaluate(latent, obs_mask, tokens, compact[0], walked, compact[1])
+    lp_ref, ent_ref = _reference_per_token(dec, latent, obs_mask, tokens, image)
+    assert th.allclose(lp, lp_ref, atol=1e-4) and th.allclose(ent, ent_ref, atol=1e-4)
+    params = list(dec.parameters())
+    grads = th.autograd.grad((lp + 0.1 * ent).sum(), params, allow_unused=True)
+    grads_ref = th.autograd.grad((lp_ref + 0.1 * ent_ref).sum(), params, allow_unused=True)
+    for p, a, b in zip(params, grads, grads_ref, strict=True):
+        if a is None or b is None:  # the begin-of-sentence row of unused embeddings, etc.
+            assert a is None or not a.any()
+            continue
+        assert th.allclose(a, b, atol=1e-4, rtol=1e-3), p.shape
+    # A subset of the sentences read through a sub-index of the same compact features (the guide's pass).
+    some = th.arange(0, batch, 3)
+    lp_some = dec.log_prob(latent[some], obs_mask[some], tokens[some], compact[0], (walked[0][some], walked[1][some]),
+                           compact[1][some])  # fmt: skip
+    assert th.allclose(lp_some, lp_ref[some], atol=1e-4)
+
+
+@pytest.mark.parametrize("size", [32, 24])
+def test_spatial_encoder_equals_its_plain_sequential(size: int) -> None:
+    """Channels-last convolutions and the identity pooling left out at 4x4 (32x32 maps) change nothing, gradients
+    included; other sizes still pool."""
+    from sb3_iobc.common.extractors import SpatialEncoder
+
+    th.manual_seed(0)
+    enc = SpatialEncoder(11)
+    x = th.rand(6, 11, size, size)
+    out, ref = enc(x), enc.net(x)
+    assert th.allclose(out, ref, atol=1e-5)
+    params = list(enc.parameters())
+    for a, b in zip(th.autograd.grad(out.square().sum(), params), th.autograd.grad(ref.square().sum(), params), strict=True):
+        assert th.allclose(a, b, atol=1e-4, rtol=1e-3)
+
+
+@pytest.mark.skipif(not th.cuda.is_available(), reason="needs CUDA")
+def test_autoregressive_policy_trains_on_cuda() -> None:
+    """Nothing in the decoder, the extractor or the guide pass assumes the CPU (buffers, indices, channels-last)."""
+    env = make_vec_env("ReLeGSim-Small-Level3-v0", n_envs=2, seed=0)
+    model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, n_steps=16, batch_size=16, n_epochs=1, iobc_beta=2.0,
+                             device="cuda", seed=0, policy_kwargs={"lstm_hidden_size": 16, "net_arch": [16]})  # fmt: skip
+    model.learn(64)
+    assert next(model.policy.parameters()).is_cuda

@@ -165,6 +165,12 @@ class TokenDecoder(nn.Module):
             nn.init.zeros_(self.query.bias)
 
     # ------------------------------------------------------------------ spatial coordinate head
+    def _spatial_forward(self, image: th.Tensor) -> th.Tensor:
+        # channels-last: oneDNN (and cuDNN) run these small full-resolution convolutions about 2x faster in NHWC, and
+        # the (B, N, N, D) layout makes the score maps one batched matrix product over a free view (no copy).
+        assert self.spatial is not None
+        return self.spatial(image.float().mul(self.spatial_scale).contiguous(memory_format=th.channels_last))
+
     def spatial_features(self, obs: Any, rows: th.Tensor | None = None) -> th.Tensor | None:
         """``(B, D, N, N)`` full-resolution features of the image the coordinate tokens index, or None.
 
@@ -174,17 +180,58 @@ class TokenDecoder(nn.Module):
             return None
         image = obs[self.spatial_key]
         if rows is None:
-            return self.spatial(image.float() * self.spatial_scale)
+            return self._spatial_forward(image)
         index = rows.nonzero().squeeze(1)
         n = image.shape[-1]
-        computed = self.spatial(image[index].float() * self.spatial_scale)
+        computed = self._spatial_forward(image[index])
         features = computed.new_zeros((image.shape[0], self.spatial_dim, n, n))
         return features.index_put((index,), computed) if index.numel() else features
 
+    def compact_spatial_features(self, obs: Any, rows: th.Tensor) -> tuple[th.Tensor, th.Tensor] | None:
+        """:meth:`spatial_features` of the ``rows`` only, ``(R, D, N, N)``, and each row's index into them ``(B,)``.
+
+        The index is -1 for the rows left out. Nothing is written for those rows (no zero-filled ``(B, D, N, N)``
+        tensor, whose fill and gradient cost as much as the convolutions); :meth:`per_token` reads the features
+        through the index (``spatial_index``).
+        """
+        if self.spatial is None or not isinstance(obs, dict) or self.spatial_key not in obs:
+            return None
+        index = rows.nonzero().squeeze(1)
+        where = th.full(rows.shape, -1, dtype=th.long, device=rows.device)
+        where = where.index_put((index,), th.arange(index.numel(), device=rows.device))
+        return self._spatial_forward(obs[self.spatial_key][index]), where
+
     def _coordinate_logits(self, out: th.Tensor, spatial: th.Tensor, states: th.Tensor, last_x: th.Tensor) -> th.Tensor:
         """Logits to add to tokens ``0 … N-1`` at B positions: ``out`` ``(B, H)``, ``spatial`` ``(B, D, N, N)``."""
-        assert self.query is not None and self.axes is not None
+        assert self.query is not None
         score = th.einsum("bk,bkyx->byx", self.query(out), spatial)
+        return self._coordinate_from_score(score, states, last_x)
+
+    def _coordinate_logits_at(
+        self, out: th.Tensor, spatial: th.Tensor, spatial_rows: th.Tensor, states: th.Tensor, last_x: th.Tensor
+    ) -> th.Tensor:
+        """:meth:`_coordinate_logits` at K positions whose features are rows ``spatial_rows`` ``(K,)`` of ``spatial``.
+
+        Gathering ``spatial[spatial_rows]`` copies ``(K, D, N, N)`` (K: 2-3 coordinates per sentence) and its gradient
+        scatters that back into a zero-filled tensor; instead the queries are laid out ``(R, P, D)`` (P: the most
+        coordinates a row has) and every score map comes from one ``bmm`` against the features, read in place.
+        """
+        assert self.query is not None
+        query = self.query(out)
+        k, d, n = query.shape[0], self.spatial_dim, self.map_size
+        order = th.argsort(spatial_rows, stable=True)
+        ranked = spatial_rows[order]
+        rank = th.arange(k, device=query.device) - th.searchsorted(ranked, ranked)  # place among the row's coordinates
+        slot = th.empty_like(spatial_rows).index_put((order,), rank)
+        slots = int(slot.max()) + 1
+        queries = query.new_zeros((spatial.shape[0], slots, d)).index_put((spatial_rows, slot), query)
+        cells = spatial.permute(0, 2, 3, 1).reshape(spatial.shape[0], n * n, d)  # [y * N + x]; a view when channels-last
+        score = th.bmm(queries, cells.transpose(1, 2))[spatial_rows, slot].view(k, n, n)
+        return self._coordinate_from_score(score, states, last_x)
+
+    def _coordinate_from_score(self, score: th.Tensor, states: th.Tensor, last_x: th.Tensor) -> th.Tensor:
+        """Token logits from ``(B, N, N)`` score maps ``s(y, x)``: the column marginal for x, the named column for y."""
+        assert self.axes is not None
         along_x = th.logsumexp(score, dim=-2)  # marginal over rows: one logit per column x
         column = last_x.clamp(0, self.map_size - 1)[:, None, None].expand(-1, self.map_size, 1)
         along_y = score.gather(-1, column).squeeze(-1)  # the column of the x just named: one logit per row y
@@ -232,9 +279,10 @@ class TokenDecoder(nn.Module):
         actions: th.Tensor,
         spatial: th.Tensor | None = None,
         walked: tuple[th.Tensor, th.Tensor] | None = None,
+        spatial_index: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor]:
         """Log-probability and entropy (sum of conditional entropies) of GIVEN sentences ``(B, L)``."""
-        token_log_p, entropy = self.per_token(latent, obs_mask, actions, spatial, walked=walked)
+        token_log_p, entropy = self.per_token(latent, obs_mask, actions, spatial, walked=walked, spatial_index=spatial_index)
         assert entropy is not None
         return token_log_p.sum(dim=1), entropy.sum(dim=1)
 
@@ -245,9 +293,10 @@ class TokenDecoder(nn.Module):
         actions: th.Tensor,
         spatial: th.Tensor | None = None,
         walked: tuple[th.Tensor, th.Tensor] | None = None,
+        spatial_index: th.Tensor | None = None,
     ) -> th.Tensor:
         """Log-probability of GIVEN sentences ``(B, L)`` alone (what the IOBC term needs; no entropy computed)."""
-        return self.per_token(latent, obs_mask, actions, spatial, False, walked)[0].sum(dim=1)
+        return self.per_token(latent, obs_mask, actions, spatial, False, walked, spatial_index)[0].sum(dim=1)
 
     def walk(self, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """The automaton state before each token of ``(B, L)`` sentences, and the last column ``x`` named before it."""
@@ -279,12 +328,15 @@ class TokenDecoder(nn.Module):
         spatial: th.Tensor | None = None,
         with_entropy: bool = True,
         walked: tuple[th.Tensor, th.Tensor] | None = None,
+        spatial_index: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor | None]:
         """``(B, L)`` log-probability of each given token and conditional entropy at each position.
 
         ``spatial``: :meth:`spatial_features` of the observations (None: no spatial logits); only the rows of
         sentences that name a coordinate are read. ``with_entropy=False`` skips the entropy (returned as None).
-        ``walked``: :meth:`walk` of ``actions``, when the caller has it already.
+        ``walked``: :meth:`walk` of ``actions``, when the caller has it already. ``spatial_index``: ``(B,)``, the
+        row of ``spatial`` that holds each sentence's features (:meth:`compact_spatial_features`; default: its own
+        row); it must be valid for every sentence that names a coordinate.
         """
         tokens = actions.long().clamp(0, self.vocab_size - 1)
         batch = tokens.shape[0]
@@ -314,7 +366,8 @@ class TokenDecoder(nn.Module):
             at = (self.axes[state_seq[rows, cols]] >= 0).nonzero().squeeze(1)  # free positions naming a coordinate
             if at.numel():
                 r, c = rows[at], cols[at]
-                coord = self._coordinate_logits(hidden[at], spatial[r], state_seq[r, c], column_seq[r, c])
+                where = r if spatial_index is None else spatial_index[r]
+                coord = self._coordinate_logits_at(hidden[at], spatial, where, state_seq[r, c], column_seq[r, c])
                 raw = raw.index_add(0, at, coord)
         allowed, picked = allowed[rows, cols], tokens[rows, cols].unsqueeze(-1)
         logits = th.where(allowed, raw, th.full_like(allowed, MASKED_LOGIT, dtype=raw.dtype))
@@ -414,8 +467,9 @@ class TokenSentenceDistribution:
 
     def log_prob(self, actions: th.Tensor) -> th.Tensor:
         walked = self.decoder.walk(actions)
-        spatial = self.decoder.spatial_features(self.obs, self.decoder.coordinate_rows(walked[0]))
-        log_prob, self._last_entropy = self.decoder.evaluate(self.latent, self.obs_mask, actions, spatial, walked)
+        compact = self.decoder.compact_spatial_features(self.obs, self.decoder.coordinate_rows(walked[0]))
+        spatial, index = (None, None) if compact is None else compact
+        log_prob, self._last_entropy = self.decoder.evaluate(self.latent, self.obs_mask, actions, spatial, walked, index)
         return log_prob
 
     def entropy(self) -> th.Tensor | None:

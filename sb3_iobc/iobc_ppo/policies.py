@@ -172,8 +172,10 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
             shared, differ = rows & same, rows & ~same
             guide_walked = decoder.walk(guide_actions)
             needs_image = needs_image | (differ & decoder.coordinate_rows(guide_walked[0]))
-        spatial = decoder.spatial_features(obs, needs_image)
-        log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial, walked)
+        # Features of the rows that need them only, read through an index (no zero-filled full-batch tensor).
+        compact = decoder.compact_spatial_features(obs, needs_image)
+        spatial, spatial_index = (None, None) if compact is None else compact
+        log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial, walked, spatial_index)
         if guide_actions is None or guide_walked is None or shared is None or differ is None:
             return self.value_net(latent_vf), log_prob, entropy, None
         guide_log_prob = th.where(shared, log_prob, th.zeros_like(log_prob))
@@ -183,8 +185,9 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
                 latent_pi[index],
                 None if mask is None else mask[index],
                 guide_actions[index],
-                None if spatial is None else spatial[index],
+                spatial,  # read in place through the index: no copy of the guided rows' feature maps
                 (guide_walked[0][index], guide_walked[1][index]),
+                None if spatial_index is None else spatial_index[index],
             )
             guide_log_prob = guide_log_prob.index_put((index,), own)
         return self.value_net(latent_vf), log_prob, entropy, guide_log_prob
