@@ -345,8 +345,8 @@ class TokenDecoder(nn.Module):
         token_ok = allowed.gather(-1, tokens.unsqueeze(-1)).squeeze(-1)
         forced = allowed.sum(-1) <= 1
         # A position where the automaton and the masks allow one token, and the sentence holds it, adds exactly 0 to
-        # the log-probability and the entropy: only the other ("free") positions are computed, and each sentence
-        # runs the GRU only up to its last free position (a packed sequence). Most of the L positions are padding.
+        # the log-probability and the entropy: only the other ("free") positions are computed, and the GRU runs only up
+        # to the last free position of the batch. Most of the L positions are padding.
         free = ~(forced & token_ok)
         position = th.arange(1, self.length + 1, device=tokens.device)
         lengths = th.where(free, position, th.zeros_like(position)).amax(dim=1).clamp(min=1)
@@ -354,11 +354,10 @@ class TokenDecoder(nn.Module):
         bos = th.full((batch, 1), self.vocab_size, dtype=th.long, device=tokens.device)
         inputs = self.embed(th.cat([bos, tokens[:, : steps - 1]], dim=1))
         h0 = th.tanh(self.init(latent)).unsqueeze(0)
-        if int(lengths.min()) < steps:
-            packed = nn.utils.rnn.pack_padded_sequence(inputs, lengths.cpu(), batch_first=True, enforce_sorted=False)
-            out = nn.utils.rnn.pad_packed_sequence(self.gru(packed, h0)[0], batch_first=True, total_length=steps)[0]
-        else:
-            out = self.gru(inputs, h0)[0]
+        # One dense GRU call up to the longest sentence's last free position: the GRU is causal, so each sentence's
+        # outputs up to its own last free position are those of a packed sequence, and the fused (oneDNN / cuDNN)
+        # kernel beats the packed one's per-step autograd nodes (-25 % forward + backward at 192 x 14 on one core).
+        out = self.gru(inputs, h0)[0]
         rows, cols = free.nonzero(as_tuple=True)  # the free positions, flattened
         hidden = out[rows, cols]
         raw = self.head(hidden)
