@@ -41,7 +41,15 @@ class SpatialEncoder(nn.Module):
         )
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        return self.net(x)
+        # channels-last: oneDNN (and cuDNN) run these small convolutions faster in NHWC, backward included.
+        x = x.contiguous(memory_format=th.channels_last)
+        for layer in self.net:
+            # On a 32x32 map the strided convolutions end at 4x4 already, where pooling to 4x4 is the identity; the
+            # generic adaptive-pooling kernel still cost as much as a convolution, forward and backward.
+            if isinstance(layer, nn.AdaptiveAvgPool2d) and x.shape[-2:] == (4, 4):
+                continue
+            x = layer(x)
+        return x
 
 
 class TokenObsExtractor(BaseFeaturesExtractor):
