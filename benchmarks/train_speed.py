@@ -16,7 +16,17 @@ Rows (each an A/B pair measured alternately, best of ``--repeats``; ``--rows`` p
 * ``token_head``: the autoregressive decoder vs the flat multi-discrete head (both IOBC, β = 0), and the decoder's
   share of a ``train()`` call's time;
 * ``spatial_head``: the autoregressive policy with its spatial coordinate head vs without (both IOBC, β = 2);
-* buffer memory of image observations, ours vs stock.
+* buffer memory of image observations, ours vs stock;
+* ``ar_vs_flat`` (issue #19): ``AutoregressiveLstmPolicy`` as shipped (spatial head on) vs the flat multi-discrete
+  head (``MultiInputLstmPolicy`` + ``TokenObsExtractor``), both ``IOBCRecurrentPPO`` at β = 2, CPU config, 4 envs;
+* ``stock_vs_default``: stock ``RecurrentPPO("MultiInputLstmPolicy")`` with ``TokenObsExtractor`` (flat head) vs
+  ``IOBCRecurrentPPO("AutoregressiveLstmPolicy")``, β = 2, same env, envs and hyperparameters;
+* ``scaling``: the autoregressive policy at 4, 16 and 64 envs (n_steps 64, 16, 4: the same 256-step rollout).
+
+The last three rows also report ``cpu_*`` rates (process CPU time instead of wall time: steadier on a shared
+machine) and, per side, where the time goes: in ``collect_rollouts`` the policy's forward vs the env's step, in
+``train()`` the features extractor, the decoder's teacher-forced passes, ``backward`` and the rest (LSTMs, heads,
+optimizer), as seconds over the timed steps.
 """
 
 from __future__ import annotations
@@ -30,7 +40,7 @@ import torch as th
 
 SMALL_MLP: dict[str, Any] = {"lstm_hidden_size": 64, "net_arch": [64]}
 ROWS = ("mlp_lstm", "relegsim_multiinput", "iobc_overhead", "iobc_train_overhead", "token_head", "spatial_head",
-        "decoder_share", "buffer_bytes")  # fmt: skip
+        "decoder_share", "buffer_bytes", "ar_vs_flat", "stock_vs_default", "scaling")  # fmt: skip
 
 
 def _steps_per_second(make: Any, steps: int) -> float:
@@ -115,8 +125,84 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         out["decoder_forward_share_of_train"] = _decoder_share(level3, small)
     if "buffer_bytes" in args.rows:
         out["buffer_bytes"] = _buffer_bytes(level3, multi, small)
+    iobc_flat = {**small, "iobc_beta": 2.0}
+    if "ar_vs_flat" in args.rows:
+        out["ar_vs_flat"] = _profiled_pair(
+            lambda: IOBCRecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **iobc_flat),
+            _autoregressive(level3, small, 2.0),
+            args.steps, args.repeats,
+        )  # fmt: skip
+    if "stock_vs_default" in args.rows:
+        out["stock_vs_default"] = _profiled_pair(
+            lambda: RecurrentPPO("MultiInputLstmPolicy", level3(), policy_kwargs=multi, **small),
+            _autoregressive(level3, small, 2.0),
+            args.steps, args.repeats,
+        )  # fmt: skip
+    for n_envs in (4, 16, 64) if "scaling" in args.rows else ():
+        scaled = {**small, "n_steps": 256 // n_envs}
+        vec = lambda n=n_envs: make_vec_env("ReLeGSim-Small-Level3-v0", n_envs=n, seed=0)  # noqa: E731
+        out[f"scaling_{n_envs}_envs"] = _profiled(_autoregressive(vec, scaled, 2.0), max(args.steps, 4 * 256), args.repeats)
     print(json.dumps(out, indent=1, default=lambda x: round(x, 3) if isinstance(x, float) else str(x)))
     return out
+
+
+def _profiled(make: Any, steps: int, repeats: int) -> dict[str, Any]:
+    """Best of ``repeats`` of :func:`_timed_run` (by wall time), with its profile."""
+    runs = [_timed_run(make, steps) for _ in range(repeats)]
+    return max(runs, key=lambda r: r["steps_per_s"])
+
+
+def _profiled_pair(make_a: Any, make_b: Any, steps: int, repeats: int) -> dict[str, Any]:
+    """:func:`_pair` with the profile of each side and ratios of wall and of process CPU time (A B A B ...)."""
+    a_runs, b_runs = [], []
+    for _ in range(repeats):
+        a_runs.append(_timed_run(make_a, steps))
+        b_runs.append(_timed_run(make_b, steps))
+    a = max(a_runs, key=lambda r: r["steps_per_s"])
+    b = max(b_runs, key=lambda r: r["steps_per_s"])
+    cpu_a, cpu_b = max(r["cpu_steps_per_s"] for r in a_runs), max(r["cpu_steps_per_s"] for r in b_runs)
+    return {"b_over_a": b["steps_per_s"] / a["steps_per_s"], "cpu_b_over_a": cpu_b / cpu_a, "a": a, "b": b}
+
+
+def _timed_run(make: Any, steps: int) -> dict[str, Any]:
+    """env-steps/s (wall and process CPU time) of ``learn(steps)`` after a warm-up, and where the time went.
+
+    Timers wrap ``policy.forward`` and ``env.step`` (rollouts), ``train``, the features extractor, the token
+    decoder's ``per_token`` (the autoregressive policy only) and ``Tensor.backward``, for the timed steps only.
+    """
+    model = make()
+    model.learn(model.n_steps * model.n_envs)  # warm-up: one rollout and one update
+    spent: dict[str, float] = {}
+
+    def timer(name: str, fn: Any) -> Any:
+        def timed(*a: Any, **kw: Any) -> Any:
+            t = time.perf_counter()
+            try:
+                return fn(*a, **kw)
+            finally:
+                spent[name] = spent.get(name, 0.0) + time.perf_counter() - t
+
+        return timed
+
+    policy = model.policy
+    policy.forward = timer("rollout_policy_forward", policy.forward)
+    model.env.step = timer("rollout_env_step", model.env.step)
+    model.train = timer("train", model.train)
+    extractor = policy.features_extractor
+    extractor.forward = timer("train_and_rollout_extractor", extractor.forward)
+    decoder = getattr(policy, "action_net", None)
+    if decoder is not None and hasattr(decoder, "per_token"):
+        decoder.per_token = timer("train_decoder_per_token", decoder.per_token)
+    backward = th.Tensor.backward
+    th.Tensor.backward = timer("train_backward", backward)  # type: ignore[method-assign]
+    try:
+        t, cpu = time.perf_counter(), time.process_time()
+        model.learn(steps, reset_num_timesteps=False)
+        wall, cpu = time.perf_counter() - t, time.process_time() - cpu
+    finally:
+        th.Tensor.backward = backward  # type: ignore[method-assign]
+    return {"steps_per_s": steps / wall, "cpu_steps_per_s": steps / cpu, "wall_s": wall,
+            **{k: round(v, 3) for k, v in sorted(spent.items())}}  # fmt: skip
 
 
 def _autoregressive(level3: Any, small: dict[str, Any], beta: float, spatial_head: bool = True) -> Any:
