@@ -36,7 +36,7 @@ from relegsim_env.core.scenario import (
     scenario_rng,
 )
 from relegsim_env.core.sim import Simulation
-from relegsim_env.core.terrain import FIELD_TYPES, FOREST, HILL, ROAD, URBAN, WATER, Terrain
+from relegsim_env.core.terrain import FIELD_TYPES, FOREST, HILL, MAX_MAP_SIZE, MIN_MAP_SIZE, ROAD, URBAN, WATER, Terrain
 from relegsim_env.errors import ReLeGSimError, ReLeGSimTypeError, TerrainError, integer, real
 from relegsim_env.language import ROW_VERB, Language
 from relegsim_env.render import render_frame
@@ -279,8 +279,8 @@ class ReLeGSimEnv(gym.Env):
         if self.terrain_override is not None:
             map_size = self.terrain_override.size
         map_size = integer("map_size", map_size)
-        if not 16 <= map_size <= 64:
-            raise ReLeGSimError(f"map_size must be between 16 and 64, got {map_size}")
+        if not MIN_MAP_SIZE <= map_size <= MAX_MAP_SIZE:
+            raise ReLeGSimError(f"map_size must be between {MIN_MAP_SIZE} and {MAX_MAP_SIZE}, got {map_size}")
         self.map_size = map_size
         self.language = Language(self.map_size, sentence_length)
         self.scenario_set = scenario_set

@@ -126,6 +126,21 @@ def level_weights(
     return w / w.sum()
 
 
+def wilson_interval(wins: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a win rate after ``wins`` wins in ``n`` episodes (NaNs for ``n = 0``).
+
+    ``z`` is the standard-normal quantile (1.96: a two-sided 95 % interval); sound at 0 % and 100 %, unlike the
+    normal approximation.
+    """
+    if n <= 0:
+        return math.nan, math.nan
+    p = wins / n
+    zz = z * z
+    centre = p + zz / (2 * n)
+    spread = z * math.sqrt(p * (1.0 - p) / n + zz / (4 * n * n))
+    return max(0.0, (centre - spread) / (1.0 + zz / n)), min(1.0, (centre + spread) / (1.0 + zz / n))
+
+
 def wilson_lower_bound(wins: float, n: int, z: float) -> float:
     """One-sided Wilson score lower bound of a win rate after ``wins`` wins in ``n`` episodes (0 for ``n = 0``).
 
@@ -133,13 +148,7 @@ def wilson_lower_bound(wins: float, n: int, z: float) -> float:
     Wilson rather than the normal approximation because it stays inside [0, 1] and is accurate for small ``n`` and
     rates near 1, exactly where promotion decisions are made.
     """
-    if n <= 0:
-        return 0.0
-    p = wins / n
-    zz = z * z
-    centre = p + zz / (2 * n)
-    spread = z * math.sqrt(p * (1.0 - p) / n + zz / (4 * n * n))
-    return (centre - spread) / (1.0 + zz / n)
+    return 0.0 if n <= 0 else wilson_interval(wins, n, z)[0]
 
 
 def required_wins(n: int, threshold: float, confidence: float) -> int:

@@ -250,6 +250,9 @@ class DashboardCallback(BaseCallback):
         while len(self._level_envs) < len(plan):
             env = self._make_env()
             if env is None or not hasattr(env.unwrapped, "set_level_distribution"):
+                if env is not None:
+                    env.close()
+                self.level_eval_episodes = 0  # not a curriculum env: no per-level evaluation, and no retry every time
                 return {}
             env.reset(seed=(self.model.seed or 0) + 10_000 + len(self._level_envs))  # reproducible evaluations
             self._level_envs.append(env)

@@ -332,14 +332,25 @@ def test_watch_mode_with_a_model_and_its_value_map(page: Any, server: tuple[str,
 
 
 def test_other_sites_cannot_open_the_websocket() -> None:
-    from starlette.testclient import TestClient
+    from starlette.testclient import TestClient, WebSocketDenialResponse
     from starlette.websockets import WebSocketDisconnect
 
-    client = TestClient(create_app(PlayConfig(Opponent(), level=1)))
-    with client.websocket_connect("/ws", headers={"origin": "http://testserver"}) as ws:
+    client = TestClient(create_app(PlayConfig(Opponent(), level=1)), base_url="http://127.0.0.1")
+    with client.websocket_connect("ws://127.0.0.1/ws", headers={"origin": "http://127.0.0.1"}) as ws:
         assert ws.receive_json()["type"] == "hello"
-    with pytest.raises(WebSocketDisconnect), client.websocket_connect("/ws", headers={"origin": "http://evil.example"}) as ws:
+    with (
+        pytest.raises(WebSocketDisconnect),
+        client.websocket_connect("ws://127.0.0.1/ws", headers={"origin": "http://evil.example"}) as ws,
+    ):
         ws.receive_json()
+    # DNS rebinding: the attacker's name resolves to 127.0.0.1, so Origin and Host agree, but the Host is not ours
+    rebound = TestClient(create_app(PlayConfig(Opponent(), level=1)), base_url="http://evil.example")
+    assert rebound.get("/").status_code == 400
+    with (
+        pytest.raises(WebSocketDenialResponse),
+        rebound.websocket_connect("ws://evil.example/ws", headers={"origin": "http://evil.example"}),
+    ):
+        pass
 
 
 def test_on_the_fixed_sets_the_seed_picks_the_scenario() -> None:

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from sb3_iobc.app.cli import main
-from sb3_iobc.app.report import Episode, summarize, typical, wilson
+from sb3_iobc.app.report import Episode, summarize, typical
+from sb3_iobc.callbacks import wilson_interval
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -20,9 +21,9 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-backg
 
 
 def test_wilson_interval() -> None:
-    lo, hi = wilson(0, 10)
+    lo, hi = wilson_interval(0, 10)
     assert lo == 0.0 and 0.25 < hi < 0.35
-    lo, hi = wilson(5, 10)
+    lo, hi = wilson_interval(5, 10)
     assert lo < 0.5 < hi and abs((lo + hi) / 2 - 0.5) < 1e-9
 
 

@@ -367,28 +367,31 @@ class Simulation:
             if not u.alive or cmd.verb in ("scan", "recharge"):
                 invalid += 1
                 continue
-            u.posture, u.waypoint = NORMAL, None
+            # Every check before anything changes: an order that cannot be carried out leaves the unit as it was.
             if cmd.verb == "move":
                 if cmd.side is not None:
                     seen = [a for a in self.own if a.alive and sees[a.index]]
                     near = min(seen, key=u.distance) if seen else None
                     objective = near.cell if near is not None else self.scenario.target_center
-                    tx, ty = self.flank_point(u, objective, cmd.side)
+                    goal = self.flank_point(u, objective, cmd.side)
                 elif cmd.x is not None and cmd.y is not None and 0 <= cmd.x < self.size and 0 <= cmd.y < self.size:
-                    tx, ty = self.terrain.nearest_passable(cmd.x, cmd.y)
+                    goal = self.terrain.nearest_passable(cmd.x, cmd.y)
                 else:
                     invalid += 1
                     continue
-                u.order, u.order_args = MOVE, (tx, ty)
+                u.posture, u.waypoint = NORMAL, None
+                u.order, u.order_args = MOVE, goal
             elif cmd.verb == "attack":
                 e = cmd.enemy
                 if e is None or not (0 <= e < self.n_own) or not self.own[e].alive or not sees[e]:
                     invalid += 1
                     continue
+                u.posture, u.waypoint = NORMAL, None
                 u.order, u.order_args = ATTACK, (self.own[e].row, 0)  # a defender's attack names the target's row
                 if cmd.side is not None:
                     u.waypoint = self.flank_point(u, self.own[e].cell, cmd.side)
             else:
+                u.waypoint = None
                 u.order, u.posture = (OBSERVE, OBSERVING) if cmd.verb == "observe" else (HIDE, HIDDEN)
                 u.order_args = (u.x, u.y)
         return invalid

@@ -274,7 +274,8 @@ def cmd_evaluate(args: argparse.Namespace, extra: list[str]) -> int:
     probe = make_env(args.env, env_kwargs)
     levels = curriculum_levels(probe, args.levels, "--levels")
     model = load_model(args.model, probe, args.unsafe_load)
-    check_spaces(model, probe, args.env)
+    if args.unsafe_load:  # the safe loader has compared the spaces already
+        check_spaces(model, probe, args.env)
     probe.close()
     mode = "stochastic" if args.stochastic else "deterministic"
     rows = evaluate_model(model, args.env, env_kwargs, levels, args.episodes, not args.stochastic, args.seed)
@@ -362,7 +363,8 @@ def cmd_watch(args: argparse.Namespace, extra: list[str]) -> int:
     set_level(env, level)
     if args.model is not None:
         model = load_model(args.model, env, args.unsafe_load)
-        check_spaces(model, env, args.env)
+        if args.unsafe_load:  # the safe loader has compared the spaces already
+            check_spaces(model, env, args.env)
         act = _model_actor(model, not args.stochastic)
     else:
         act = _guide_actor(args.guide, env, args.seed)
@@ -470,6 +472,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args, extra))
     except (UsageError, ConfigError) as exc:
+        print(f"sb3-iobc {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        # The packages' own error types (an env argument the env refuses, a checkpoint the safe loader refuses)
+        # name the bad input; any other ValueError is a bug and keeps its traceback.
+        if type(exc).__module__.split(".")[0] not in ("relegsim_env", "rule_agents", "sb3_iobc"):
+            raise
         print(f"sb3-iobc {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_iobc.callbacks import wilson_interval
+
 GUIDES = ("move", "flank", "random")
 SETS = ("train", "validation", "operations")
 FIELDS = ("agent", "play", "scenario_set", "level", "episode", "seed", "won", "length", "own_losses", "enemy_losses",
@@ -54,16 +56,6 @@ class Episode:
     def row(self) -> dict[str, Any]:
         d = asdict(self)
         return {k: ("" if d[k] is None else d[k]) for k in FIELDS}
-
-
-def wilson(wins: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """The 95 % Wilson score interval of a win rate (sound at 0 % and 100 %, unlike the normal one)."""
-    if n == 0:
-        return math.nan, math.nan
-    p = wins / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 # ---------------------------------------------------------------------------------------------- playing
@@ -181,7 +173,7 @@ def summarize(rows: Sequence[Episode]) -> list[dict[str, Any]]:
     out = []
     for (scenario_set, level, agent, play), eps in groups.items():
         wins = sum(e.won for e in eps)
-        lo, hi = wilson(wins, len(eps))
+        lo, hi = wilson_interval(wins, len(eps))
         agreement = [e.guide_agreement for e in eps if e.guide_agreement is not None]
         out.append({
             "scenario_set": scenario_set, "level": level, "agent": agent, "play": play, "episodes": len(eps),

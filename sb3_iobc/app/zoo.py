@@ -400,7 +400,7 @@ def parse_override(text: str) -> tuple[str, Any]:
         raise argparse.ArgumentTypeError(f"expected key:value, got {text!r}")
     try:
         return key, ast.literal_eval(value)
-    except (ValueError, SyntaxError, MemoryError, RecursionError):
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):  # TypeError: {[1]: 2}, {{}}
         return key, value  # a name (a policy, 'lin_1e-3')
 
 

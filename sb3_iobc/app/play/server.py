@@ -14,6 +14,8 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from starlette.applications import Starlette
+from starlette.middleware import Middleware
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 from starlette.responses import FileResponse
 from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
@@ -86,8 +88,15 @@ def handle(game: Game | None, msg: dict[str, Any], config: PlayConfig) -> tuple[
     raise GameError(f"unknown op {op!r}")
 
 
-def create_app(config: PlayConfig) -> Starlette:
-    """The Starlette app: ``/`` the page, ``/static`` its script and style, ``/ws`` the game."""
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
+
+
+def create_app(config: PlayConfig, allowed_hosts: tuple[str, ...] = LOOPBACK_NAMES) -> Starlette:
+    """The Starlette app: ``/`` the page, ``/static`` its script and style, ``/ws`` the game.
+
+    :param allowed_hosts: the names the page may be reached by (the ``Host`` header), ``("*",)`` for any: a DNS
+        rebinding site has Origin and Host both its own name, so the Origin check alone would let it in
+    """
 
     async def index(request: Any) -> FileResponse:
         return FileResponse(STATIC / "index.html")
@@ -121,7 +130,7 @@ def create_app(config: PlayConfig) -> Starlette:
             return
 
     routes = [Route("/", index), WebSocketRoute("/ws", ws), Mount("/static", StaticFiles(directory=STATIC), name="static")]
-    return Starlette(routes=routes)
+    return Starlette(routes=routes, middleware=[Middleware(TrustedHostMiddleware, allowed_hosts=list(allowed_hosts))])
 
 
 def serve(config: PlayConfig, host: str = "127.0.0.1", port: int = 8000) -> None:
@@ -129,4 +138,6 @@ def serve(config: PlayConfig, host: str = "127.0.0.1", port: int = 8000) -> None
     import uvicorn
 
     print(f"sb3-iobc play: open http://{host}:{port}/ (Ctrl-C stops)")
-    uvicorn.run(create_app(config), host=host, port=port, log_level="warning")
+    # Exposed on purpose (--host): the page answers to that name too; on 0.0.0.0 / :: to any name.
+    allowed = ("*",) if host in ("0.0.0.0", "::") else tuple(dict.fromkeys((*LOOPBACK_NAMES, host)))
+    uvicorn.run(create_app(config, allowed), host=host, port=port, log_level="warning")
