@@ -36,7 +36,12 @@ from typing import Any
 import yaml
 from rl_zoo3.exp_manager import ExperimentManager
 from sb3_contrib import RecurrentPPO
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, ProgressBarCallback
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CheckpointCallback,
+    ProgressBarCallback,
+    StopTrainingOnMaxEpisodes,
+)
 
 from sb3_iobc.common import distributed
 from sb3_iobc.iobc_ppo import IOBCRecurrentPPO
@@ -558,6 +563,10 @@ class CheckedExperimentManager(ExperimentManager):
         """Once ``n_envs`` is known and before any env, callback or model is built: this rank's seed, and only rank 0
         writes (run folder, monitor files, TensorBoard, checkpoints, evaluations, dashboards) or prints."""
         self.seed = distributed.rank_seed(self.seed, self.n_envs)
+        stopping = [type(c).__name__ for c in callbacks if isinstance(c, StopTrainingOnMaxEpisodes)]
+        if stopping:
+            # It counts this rank's episodes only: the rank that stops would leave the others in the next all-reduce.
+            raise ConfigError(f"{stopping[0]} stops one rank only and would hang a data-parallel run; use n_timesteps")
         if distributed.is_main_process():
             # These count callback calls, one per step of this rank's envs, and a step is world_size times that.
             world = distributed.get_world_size()
