@@ -35,7 +35,7 @@ import optuna
 import yaml
 from rl_zoo3.exp_manager import ExperimentManager
 
-from sb3_iobc.app.zoo import ConfigError
+from sb3_iobc.app.zoo import ConfigError, decay_steps, entry_name
 
 INSTALL_HINT = "pip install 'sb3-iobc[tune]'"
 BETA_CALLBACK = "sb3_iobc.callbacks.BetaScheduleCallback"
@@ -116,24 +116,10 @@ def convert_iobc_ppo_lstm_params(
 CONVERTERS = {"iobc_ppo_lstm": convert_iobc_ppo_lstm_params, "ppo_lstm": convert_ppo_lstm_params}
 
 
-def decay_steps(fraction: float, n_timesteps: int) -> int:
-    """``BetaScheduleCallback.decay_steps`` for a decay over ``fraction`` of a run of ``n_timesteps`` steps."""
-    return max(1, round(float(fraction) * int(n_timesteps)))
-
-
-def _entry_name(entry: Any) -> str | None:
-    if isinstance(entry, str):
-        return entry
-    if isinstance(entry, dict) and len(entry) == 1:
-        name = next(iter(entry))
-        return name if isinstance(name, str) else None
-    return None
-
-
 def has_beta_schedule(callbacks: Any) -> bool:
     """Whether a config's ``callback:`` value has a ``BetaScheduleCallback`` entry."""
     entries = callbacks if isinstance(callbacks, list) else [] if callbacks is None else [callbacks]
-    return any(_entry_name(entry) == BETA_CALLBACK for entry in entries)
+    return any(entry_name(entry) == BETA_CALLBACK for entry in entries)
 
 
 def trial_callbacks(callbacks: Any, params: dict[str, Any], n_timesteps: int, tuning: bool = False) -> list[Any]:
@@ -153,7 +139,7 @@ def trial_callbacks(callbacks: Any, params: dict[str, Any], n_timesteps: int, tu
     fraction = params.get("beta_decay_fraction")
     out: list[Any] = []
     for entry in entries:
-        name = _entry_name(entry)
+        name = entry_name(entry)
         if tuning and name == DASHBOARD_CALLBACK:
             continue
         if name == BETA_CALLBACK and (fraction is not None or "iobc_beta" in params):

@@ -304,6 +304,32 @@ def check_wrappers_and_env_kwargs(hyperparams: dict[str, Any], where: str) -> No
     check_import_strings(env_kwargs or {}, f"{where}: env_kwargs")
 
 
+def entry_name(entry: Any) -> str | None:
+    """The class name of one rl-zoo ``Name`` / ``{Name: {kwargs}}`` entry (``None`` for a malformed one)."""
+    if isinstance(entry, str):
+        return entry
+    if isinstance(entry, dict) and len(entry) == 1:
+        name = next(iter(entry))
+        return name if isinstance(name, str) else None
+    return None
+
+
+def class_entries(value: Any) -> list[tuple[Any, dict[str, Any]]]:
+    """rl-zoo's ``Name`` / ``{Name: {kwargs}}`` entries (one or a list, as checked by :func:`check_hyperparams`) as
+    ``(name, kwargs)`` pairs."""
+    entries = value if isinstance(value, list) else [] if value is None else [value]
+    pairs = []
+    for entry in entries:
+        name = next(iter(entry)) if isinstance(entry, dict) else entry
+        pairs.append((name, dict((entry[name] or {}) if isinstance(entry, dict) else {})))
+    return pairs
+
+
+def decay_steps(fraction: float, n_timesteps: int) -> int:
+    """``BetaScheduleCallback.decay_steps`` for a decay over ``fraction`` of a run of ``n_timesteps`` steps."""
+    return max(1, round(float(fraction) * int(n_timesteps)))
+
+
 def _check_class_entries(entries: Any, where: str) -> None:
     """``dotted.Name`` or ``{dotted.Name: {kwargs}}`` entries: allowed names with arguments they accept."""
     for entry in entries if isinstance(entries, list) else [entries]:

@@ -42,13 +42,15 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_iobc.app.compare.files import atomic_file, temporary_path, write_text
-from sb3_iobc.app.compare.variants import VARIANTS, Variant
+from sb3_iobc.app.compare.variants import VARIANTS
 from sb3_iobc.app.envs import import_env_packages
 from sb3_iobc.app.zoo import (
     ALGO_NAMES,
     CheckedExperimentManager,
     ConfigError,
     check_hyperparams,
+    class_entries,
+    decay_steps,
     default_config_file,
     load_config,
     resolve_name,
@@ -175,29 +177,15 @@ def hyperparameters(spec: RunSpec) -> dict[str, Any]:
     hp = check_hyperparams(hp, variant.algo, where)
     _check_env_keys(hp, where)
     callbacks = []
-    for name, kwargs in _entries(hp.get("callback")):
+    for name, kwargs in class_entries(hp.get("callback")):
         cls = resolve_name(name, f"{where}: callback")
         if issubclass(cls, DashboardCallback):
             continue  # images are for people; the comparison records numbers
         if issubclass(cls, BetaScheduleCallback) and variant.decay_fraction is not None:
-            kwargs = {**kwargs, "decay_steps": _decay_steps(variant, spec)}
+            kwargs = {**kwargs, "decay_steps": decay_steps(variant.decay_fraction, spec.timesteps)}
         callbacks.append({name: kwargs})
     hp["callback"] = callbacks
     return hp
-
-
-def _decay_steps(variant: Variant, spec: RunSpec) -> int:
-    return max(1, int((variant.decay_fraction or 0.0) * spec.timesteps))
-
-
-def _entries(value: Any) -> list[tuple[Any, dict[str, Any]]]:
-    """rl-zoo's ``Name`` / ``{Name: {kwargs}}`` entries (one or a list) as (name, kwargs) pairs."""
-    entries = value if isinstance(value, list) else [] if value is None else [value]
-    pairs = []
-    for entry in entries:
-        name = next(iter(entry)) if isinstance(entry, dict) else entry
-        pairs.append((name, dict((entry[name] or {}) if isinstance(entry, dict) else {})))
-    return pairs
 
 
 def _parameters(cls: type, *skip: str) -> set[str]:
@@ -254,12 +242,12 @@ def build(spec: RunSpec) -> tuple[Any, list[Any], Any]:
     variant = VARIANTS[spec.variant]
     hp = hyperparameters(spec)
     where = f"{spec.env_id} config"
-    callbacks = [resolve_name(name, f"{where}: callback")(**kwargs) for name, kwargs in _entries(hp.pop("callback"))]
+    callbacks = [resolve_name(name, f"{where}: callback")(**kwargs) for name, kwargs in class_entries(hp.pop("callback"))]
     # Names become classes here, through the allow-list, so rl-zoo never imports a name itself; rl-zoo accepts classes.
     policy = hp.pop("policy")
     for key in ("env_wrapper", "vec_env_wrapper"):
         if hp.get(key) is not None:
-            hp[key] = [{resolve_name(name, f"{where}: {key}"): kwargs} for name, kwargs in _entries(hp[key])]
+            hp[key] = [{resolve_name(name, f"{where}: {key}"): kwargs} for name, kwargs in class_entries(hp[key])]
     manager = _ZooEnvironments(spec, variant.algo)
     model_kwargs, manager.env_wrapper, _, manager.vec_env_wrapper = manager._preprocess_hyperparams(hp)
     env = manager.create_envs(manager.n_envs, no_log=True)
