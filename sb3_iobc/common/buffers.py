@@ -1,6 +1,13 @@
-"""Recurrent rollout buffers that also hold the guide's action of every step.
+"""Rollout buffers that also hold the guide's action of every step: recurrent and feed-forward.
 
-Differences from sb3-contrib's ``RecurrentRolloutBuffer`` / ``RecurrentDictRolloutBuffer``:
+One guide storage (:class:`_GuideStorageMixin`: stage, store, reset, statistics) serves every buffer here.
+
+The feed-forward ones (:class:`IOBCRolloutBuffer`, :class:`IOBCDictRolloutBuffer`, :class:`IOBCMaskableRolloutBuffer`,
+:class:`IOBCMaskableDictRolloutBuffer`) sample exactly as their parents (the same permutation, the same samples);
+each minibatch's guides are answered by :meth:`_FeedForwardGuideMixin.current_guides`, which the loss hook of
+:mod:`sb3_iobc.common.iobc` calls with the observations the parent's ``train()`` evaluates.
+
+Differences of the recurrent ones from sb3-contrib's ``RecurrentRolloutBuffer`` / ``RecurrentDictRolloutBuffer``:
 
 * each step stores ``guide_actions`` (the guide's action for the observation of that step) and ``has_guide``;
   minibatches return them padded and masked exactly like the actions;
@@ -19,10 +26,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
+from sb3_contrib.common.maskable.buffers import MaskableDictRolloutBuffer, MaskableRolloutBuffer
 from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer, RecurrentRolloutBuffer
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
-from stable_baselines3.common.buffers import BaseBuffer
+from stable_baselines3.common.buffers import BaseBuffer, DictRolloutBuffer, RolloutBuffer
 from stable_baselines3.common.type_aliases import TensorDict
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -62,14 +69,13 @@ def sequence_index(episode_starts: np.ndarray, env_change: np.ndarray) -> tuple[
     return starts, index, valid
 
 
-class _IOBCBufferMixin:
-    """Guide storage and vectorized padding, shared by the flat and Dict buffers."""
+class _GuideStorageMixin:
+    """The guide of every stored step (``guide_actions``, ``has_guide``), shared by every IOBC buffer."""
 
     buffer_size: int
     n_envs: int
     action_dim: int
     device: th.device
-    observation_space: spaces.Space
     observations: Any
     generator_ready: bool
     pos: int
@@ -85,8 +91,8 @@ class _IOBCBufferMixin:
         super().add(*args, **kwargs)  # type: ignore[misc]
 
     def _reset_guides(self) -> None:
-        self.guide_actions = np.zeros((self.buffer_size, self.n_envs, self.action_dim), dtype=np.float32)
-        self.has_guide = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
+        self.guide_actions: np.ndarray = np.zeros((self.buffer_size, self.n_envs, self.action_dim), dtype=np.float32)
+        self.has_guide: np.ndarray = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
         self._staged: tuple[np.ndarray, np.ndarray] | None = None
 
     def stage_guide(self, guide_actions: np.ndarray, has_guide: np.ndarray) -> None:
@@ -103,6 +109,21 @@ class _IOBCBufferMixin:
         self.guide_actions[self.pos] = guide.reshape(self.n_envs, self.action_dim)
         self.has_guide[self.pos] = flag
         self._staged = None
+
+    def guide_statistics(self) -> dict[str, float]:
+        """Share of guided steps and how often the agent's own action equalled the guide's (before flattening)."""
+        d = self.__dict__
+        guided = d["has_guide"].reshape(-1) > 0
+        if not guided.any():
+            return {"guided_fraction": 0.0, "guide_agreement": float("nan")}
+        acts = d["actions"].reshape(len(guided), -1)[guided]
+        guide = d["guide_actions"].reshape(len(guided), -1)[guided]
+        agree = np.all(np.isclose(acts, guide, atol=1e-6), axis=1)
+        return {"guided_fraction": float(guided.mean()), "guide_agreement": float(agree.mean())}
+
+
+class _IOBCBufferMixin(_GuideStorageMixin):
+    """Guide storage and vectorized padding, shared by the flat and Dict recurrent buffers."""
 
     def _prepare(self) -> None:
         """Swap to (env, step) order once, like the parent's ``get``."""
@@ -174,17 +195,6 @@ class _IOBCBufferMixin:
             has_guide=gather(d["has_guide"]).flatten(),
         )
 
-    def guide_statistics(self) -> dict[str, float]:
-        """Share of guided steps and how often the agent's own action equalled the guide's (before flattening)."""
-        d = self.__dict__
-        guided = d["has_guide"].reshape(-1) > 0
-        if not guided.any():
-            return {"guided_fraction": 0.0, "guide_agreement": float("nan")}
-        acts = d["actions"].reshape(len(guided), -1)[guided]
-        guide = d["guide_actions"].reshape(len(guided), -1)[guided]
-        agree = np.all(np.isclose(acts, guide, atol=1e-6), axis=1)
-        return {"guided_fraction": float(guided.mean()), "guide_agreement": float(agree.mean())}
-
 
 # The mixin's get/_get_samples return IOBC samples (a superset of the parents' fields): mypy sees a type clash.
 class IOBCRecurrentRolloutBuffer(_IOBCBufferMixin, RecurrentRolloutBuffer):  # type: ignore[misc]
@@ -193,3 +203,69 @@ class IOBCRecurrentRolloutBuffer(_IOBCBufferMixin, RecurrentRolloutBuffer):  # t
 
 class IOBCRecurrentDictRolloutBuffer(_IOBCBufferMixin, RecurrentDictRolloutBuffer):  # type: ignore[misc]
     """:class:`~sb3_contrib.common.recurrent.buffers.RecurrentDictRolloutBuffer` with guide actions."""
+
+
+class GuideBatch(NamedTuple):
+    """The guides of one feed-forward minibatch, row for row with its samples."""
+
+    guide_actions: th.Tensor
+    has_guide: th.Tensor
+    indices: np.ndarray
+    """the minibatch's rows of the flattened buffer"""
+
+
+class _FeedForwardGuideMixin(_GuideStorageMixin):
+    """Guides for the parents' own minibatches: ``_get_samples`` notes the rows it returns, which the parents'
+    ``get`` yields right away, so the minibatch that ``train()`` evaluates next is the one noted last."""
+
+    def _reset_guides(self) -> None:
+        super()._reset_guides()
+        self._guides_flat = False
+        self._last_batch: tuple[Any, np.ndarray] | None = None
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> Any:
+        samples = super()._get_samples(batch_inds, env)  # type: ignore[misc]
+        if not self._guides_flat:  # the parent's get has just flattened its own arrays in (env, step) order
+            self.guide_actions = self.swap_and_flatten(self.guide_actions)
+            self.has_guide = self.swap_and_flatten(self.has_guide).reshape(-1)
+            self._guides_flat = True
+        self._last_batch = (samples.observations, batch_inds)
+        return samples
+
+    def current_guides(self, observations: Any) -> GuideBatch:
+        """The guides of the minibatch whose ``observations`` (the very object the buffer returned) are evaluated.
+
+        :raises RuntimeError: when they are not the last minibatch's: the parent's ``train()`` changed its order
+        """
+        if self._last_batch is None or self._last_batch[0] is not observations:
+            raise RuntimeError(
+                "IOBC rollout buffer: evaluate_actions on observations that are not the last minibatch's; the "
+                "parent's train() no longer evaluates each minibatch right after the buffer yields it"
+            )
+        inds = self._last_batch[1]
+        return GuideBatch(
+            guide_actions=th.as_tensor(self.guide_actions[inds], device=self.device),
+            has_guide=th.as_tensor(self.has_guide[inds], device=self.device),
+            indices=inds,
+        )
+
+    def guide_statistics(self) -> dict[str, float]:
+        if self._guides_flat:
+            raise RuntimeError("IOBC rollout buffer: guide_statistics() after get(); call it before training")
+        return super().guide_statistics()
+
+
+class IOBCRolloutBuffer(_FeedForwardGuideMixin, RolloutBuffer):
+    """SB3's :class:`~stable_baselines3.common.buffers.RolloutBuffer` with guide actions (see module doc)."""
+
+
+class IOBCDictRolloutBuffer(_FeedForwardGuideMixin, DictRolloutBuffer):
+    """SB3's :class:`~stable_baselines3.common.buffers.DictRolloutBuffer` with guide actions."""
+
+
+class IOBCMaskableRolloutBuffer(_FeedForwardGuideMixin, MaskableRolloutBuffer):
+    """sb3-contrib's :class:`~sb3_contrib.common.maskable.buffers.MaskableRolloutBuffer` with guide actions."""
+
+
+class IOBCMaskableDictRolloutBuffer(_FeedForwardGuideMixin, MaskableDictRolloutBuffer):
+    """sb3-contrib's :class:`~sb3_contrib.common.maskable.buffers.MaskableDictRolloutBuffer` with guide actions."""
