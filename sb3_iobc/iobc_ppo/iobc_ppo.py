@@ -5,21 +5,21 @@ Paper: "Curriculum Interleaved Online Behavior Cloning for Complex Reinforcement
     J(θ) = J_PPO(θ) + β · E_{s∼ρ_πRL, a∼π_guide}[log π_RL(a|s)]
 
 The guide's action for each observation arrives in ``info[guide_key]`` (from ``reset`` for the first observation
-of an episode, from ``step`` for the next one). The loss lives in :meth:`IOBCRecurrentPPO._minibatch_loss`.
+of an episode, from ``step`` for the next one); that guide channel is :class:`~sb3_iobc.common.iobc.IOBCMixin`,
+shared with the feed-forward algorithms. The loss lives in :meth:`IOBCRecurrentPPO._minibatch_loss`: this class owns
+its update loop (rather than the hook of :class:`~sb3_iobc.common.iobc.FeedForwardIOBCMixin`) because it also averages
+gradients across data-parallel ranks between ``backward`` and clipping, where RecurrentPPO's loop has no place to.
 """
 
 from __future__ import annotations
 
-import warnings
 from collections import defaultdict
-from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib import RecurrentPPO
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import explained_variance
@@ -30,15 +30,14 @@ from sb3_iobc.common.buffers import (
     IOBCRecurrentRolloutBuffer,
     IOBCRecurrentRolloutBufferSamples,
 )
-from sb3_iobc.common.guides import as_action_space_element
-from sb3_iobc.common.safe_load import MANIFEST_FIELD, build_manifest
+from sb3_iobc.common.iobc import IOBCMixin
 from sb3_iobc.common.tokens import IMPOSSIBLE_LOG_PROB
 from sb3_iobc.iobc_ppo.policies import AutoregressiveLstmPolicy, CnnLstmPolicy, MlpLstmPolicy, MultiInputLstmPolicy
 
 SelfIOBCRecurrentPPO = TypeVar("SelfIOBCRecurrentPPO", bound="IOBCRecurrentPPO")
 
 
-class IOBCRecurrentPPO(RecurrentPPO):
+class IOBCRecurrentPPO(IOBCMixin, RecurrentPPO):
     """Recurrent PPO with the online behavior-cloning regularizer of IOBC.
 
     Paper: Curriculum Interleaved Online Behavior Cloning for Complex Reinforcement Learning Applications
@@ -67,17 +66,7 @@ class IOBCRecurrentPPO(RecurrentPPO):
         "AutoregressiveLstmPolicy": AutoregressiveLstmPolicy,
     }
 
-    def __init__(self, *args: Any, iobc_beta: float = 2.0, guide_key: str = "guide_action", **kwargs: Any) -> None:
-        if not np.isfinite(iobc_beta) or iobc_beta < 0:
-            raise ValueError(f"iobc_beta must be a finite number >= 0, got {iobc_beta!r}")
-        self.iobc_beta = float(iobc_beta)
-        self.iobc_beta_initial = float(iobc_beta)
-        self.guide_key = guide_key
-        self._last_guide: tuple[np.ndarray, np.ndarray] | None = None
-        self._invalid_guides = 0
-        self._guide_arrival_checked = False
-        self._other_ranks_envs = 0  # data parallel: env steps the other ranks add per step (docs/distributed.md)
-        super().__init__(*args, **kwargs)
+    iobc_parent_name = "RecurrentPPO"
 
     # ------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
@@ -89,74 +78,15 @@ class IOBCRecurrentPPO(RecurrentPPO):
             self.n_steps,
             self.observation_space,
             self.action_space,
-            self.rollout_buffer.hidden_state_shape,  # type: ignore[attr-defined]
+            self.rollout_buffer.hidden_state_shape,
             self.device,
             gamma=self.gamma,
             gae_lambda=self.gae_lambda,
             n_envs=self.n_envs,
         )
 
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> tuple[int, BaseCallback]:
-        resets = reset_num_timesteps or self._last_obs is None
-        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        self._other_ranks_envs = distributed.setup_data_parallel(self)  # rank 0's weights everywhere; 0 in one process
-        if resets or self._last_guide is None:
-            self._refresh_guides_after_reset()
-        return result
-
-    def _refresh_guides_after_reset(self) -> None:
-        """Read the guides of the observations that the last ``env.reset()`` returned (its base VecEnv's reset infos)."""
-        assert self.env is not None
-        self._last_guide = self._guides_from_infos(self.env.unwrapped.reset_infos, np.ones(self.env.num_envs, dtype=bool))
-
-    # ------------------------------------------------------------------ the guide channel
-    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
-        """Called once per step right after ``env.step`` and before ``rollout_buffer.add``: stage the guide of the
-        observation about to be stored, then read the guide of the new observation from this step's infos."""
-        super()._update_info_buffer(infos, dones)
-        self.num_timesteps += self._other_ranks_envs  # the step count is global: the other ranks stepped as many envs
-        if dones is None or self._last_guide is None:
-            return
-        self.rollout_buffer.stage_guide(*self._last_guide)  # type: ignore[attr-defined]
-        self._last_guide = self._guides_from_infos(infos, dones)
-
-    def _guides_from_infos(self, infos: Any, dones: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Guide actions for the observations the VecEnv just returned.
-
-        After an auto-reset the observation is the new episode's first one, so its guide is in the reset info
-        of the BASE VecEnv (wrappers such as VecMonitor/VecNormalize keep stale ``reset_infos`` of their own).
-        """
-        assert self.env is not None
-        n = self.env.num_envs
-        action_dim = self.rollout_buffer.action_dim
-        guides = np.zeros((n, action_dim), dtype=np.float32)
-        flags = np.zeros(n, dtype=np.float32)
-        reset_infos = self.env.unwrapped.reset_infos
-        for i in range(n):
-            info = reset_infos[i] if dones[i] else infos[i]
-            raw = info.get(self.guide_key) if isinstance(info, dict) else None
-            if raw is None:
-                continue
-            action = self._check_guide(raw)
-            if action is None:
-                self._invalid_guides += 1
-                continue
-            guides[i] = action
-            flags[i] = 1.0
-        return guides, flags
-
-    def _check_guide(self, raw: Any) -> np.ndarray | None:
-        """The guide action as a flat float array of the action space, or ``None`` when it does not belong to it
-        (:func:`~sb3_iobc.common.guides.as_action_space_element`: Box bounds included, strings never)."""
-        action = as_action_space_element(raw, self.action_space)
-        return None if action is None else action.astype(np.float32).reshape(-1)
+    def _setup_data_parallel(self) -> int:
+        return distributed.setup_data_parallel(self)  # rank 0's weights everywhere; 0 in one process
 
     # ------------------------------------------------------------------ the loss
     def _minibatch_loss(
@@ -242,7 +172,7 @@ class IOBCRecurrentPPO(RecurrentPPO):
         self._update_learning_rate(self.policy.optimizer)
         clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
         clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
-        guide_stats = self.rollout_buffer.guide_statistics()  # type: ignore[attr-defined]
+        guide_stats = self.rollout_buffer.guide_statistics()
         logs: dict[str, list[float]] = defaultdict(list)
         approx_kl_divs: list[float] = []
         continue_training = True
@@ -251,7 +181,7 @@ class IOBCRecurrentPPO(RecurrentPPO):
         for epoch in range(self.n_epochs):
             approx_kl_divs = []
             for rollout_data in self.rollout_buffer.get(self.batch_size):
-                loss, approx_kl_div = self._minibatch_loss(rollout_data, clip_range, clip_range_vf, logs)  # type: ignore[arg-type]
+                loss, approx_kl_div = self._minibatch_loss(rollout_data, clip_range, clip_range_vf, logs)
                 approx_kl_div = distributed.mean_across_ranks(approx_kl_div)  # every rank must stop at the same minibatch
                 approx_kl_divs.append(approx_kl_div)
                 if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
@@ -287,38 +217,6 @@ class IOBCRecurrentPPO(RecurrentPPO):
         self._warn_if_unguided(guide_stats)
         self._record_iobc(logs, guide_stats, impossible)
 
-    def _warn_if_unguided(self, guide_stats: dict[str, float]) -> None:
-        """Once per model, on its first rollout: β > 0 without a single guide action is almost always a wrong key
-        or a missing wrapper, and it would otherwise train as plain RecurrentPPO without a word."""
-        if self._guide_arrival_checked:
-            return
-        self._guide_arrival_checked = True
-        if self.iobc_beta > 0 and guide_stats["guided_fraction"] == 0.0:
-            invalid = (
-                f" ({self._invalid_guides} guide actions outside the action space were skipped)"
-                if self._invalid_guides
-                else ""
-            )
-            warnings.warn(
-                f"IOBCRecurrentPPO: iobc_beta={self.iobc_beta:g} but no observation of the first rollout came with a guide "
-                f"action in info[{self.guide_key!r}]{invalid}, so it trains as plain RecurrentPPO. Put the guide's "
-                "actions there (sb3_iobc.GuideWrapper does it for any env) or pass the env's key as guide_key.",
-                UserWarning,
-                stacklevel=2,
-            )
-
-    def _record_iobc(self, logs: dict[str, list[float]], guide_stats: dict[str, float], impossible: float) -> None:
-        """TensorBoard scalars under ``iobc/`` (names documented in docs/tensorboard.md)."""
-        self.logger.record("iobc/beta", self.iobc_beta)
-        self.logger.record("iobc/guided_fraction", guide_stats["guided_fraction"])
-        if np.isfinite(guide_stats["guide_agreement"]):
-            self.logger.record("iobc/guide_agreement", guide_stats["guide_agreement"])
-        if logs["bc_loss"]:
-            self.logger.record("iobc/bc_loss", float(np.mean(logs["bc_loss"])))
-            self.logger.record("iobc/guide_log_prob", -float(np.mean(logs["bc_loss"])))
-        self.logger.record("iobc/invalid_guide_actions", self._invalid_guides + impossible)
-        self._invalid_guides = 0
-
     def learn(
         self: SelfIOBCRecurrentPPO,
         total_timesteps: int,
@@ -336,13 +234,3 @@ class IOBCRecurrentPPO(RecurrentPPO):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
-
-    def _excluded_save_params(self) -> list[str]:
-        own = ["_last_guide", "_invalid_guides", "_guide_arrival_checked", "_other_ranks_envs"]
-        return [*super()._excluded_save_params(), *own]
-
-    def save(self, path: Any, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None) -> None:
-        """SB3's save, plus a plain-JSON ``safe_manifest`` field (the policy's class and kwargs by name), from which
-        :func:`~sb3_iobc.common.safe_load.safe_load` rebuilds even policy kwargs that SB3 can only pickle."""
-        setattr(self, MANIFEST_FIELD, build_manifest(self))
-        super().save(path, exclude=exclude, include=include)

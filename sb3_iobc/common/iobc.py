@@ -1,0 +1,311 @@
+"""What every IOBC algorithm shares: the guide channel, the ``iobc/*`` records, and the loss hook of feed-forward parents.
+
+Paper: "Curriculum Interleaved Online Behavior Cloning for Complex Reinforcement Learning Applications", §3.5-3.7:
+
+    J(θ) = J_RL(θ) + β · E_{s∼ρ_πRL, a∼π_guide}[log π_RL(a|s)]
+
+:class:`IOBCMixin` is the guide channel (one implementation for all algorithms): the guide's action for each
+observation arrives in ``info[guide_key]`` (the BASE VecEnv's reset infos after an auto-reset), is checked against
+the action space, staged in ``_update_info_buffer`` (called once per step right after ``env.step`` and before
+``rollout_buffer.add``) and stored by the guide-aware buffers of :mod:`sb3_iobc.common.buffers`.
+
+:class:`FeedForwardIOBCMixin` adds the loss term to PPO, MaskablePPO and A2C without copying their ``train()``.
+The choice, and why it is exact:
+
+* During ``train()`` the policy's ``evaluate_actions`` is wrapped (an instance attribute, removed afterwards). The
+  wrapper runs the original once, capturing the action distribution it builds (``_get_action_dist_from_latent``,
+  masked in place by MaskablePPO's policy before ``evaluate_actions`` returns), and evaluates
+  ``log π(a_guide|s)`` on that same distribution: one forward pass, the masks of the minibatch included.
+* The behaviour-cloning loss ``bc = -mean(log π(a_guide|s))`` over the minibatch's usable guided steps is joined
+  to the returned ``log_prob`` by :class:`_AddLossGradient`, whose forward is the identity on ``log_prob`` (the
+  ratio, the losses, the KL and everything the parent logs are unchanged, bit for bit) and whose backward passes
+  ``log_prob``'s gradient through unchanged and gives ``bc`` the gradient ``β``. The parent's ``loss.backward()``
+  therefore computes ``∇(L_parent + β·bc)`` in one pass, and its gradient clipping and optimizer step then act
+  on that sum, exactly as IOBCRecurrentPPO's explicit ``loss + β·bc`` does (clipping sees the joint gradient).
+  Every parent uses ``log_prob`` in its loss (the policy-gradient term), so the node is always reached; a
+  minibatch the parent drops (PPO's KL early stop) drops its BC term with it.
+* At β = 0 nothing is wrapped: training is the parent's, bit for bit.
+
+Why not an optimizer step pre-hook: it runs after the parent's ``clip_grad_norm_``, so the BC gradient would
+escape clipping; why not an extra ``backward`` before ``zero_grad``: the parent zeroes gradients after computing
+its loss. The one thing that differs from IOBCRecurrentPPO is ``train/loss``, the parent's loss without β·bc
+(``iobc/bc_loss`` is recorded beside it).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections import defaultdict
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.type_aliases import MaybeCallback
+
+from sb3_iobc.common import distributed
+from sb3_iobc.common.guides import as_action_space_element
+from sb3_iobc.common.safe_load import MANIFEST_FIELD, build_manifest
+from sb3_iobc.common.tokens import IMPOSSIBLE_LOG_PROB
+
+
+class IOBCMixin:
+    """The guide channel and the ``iobc/*`` records, mixed in before an SB3 on-policy algorithm.
+
+    :param iobc_beta: initial weight β of the behavior-cloning term (the paper's default is 2). A
+        :class:`~sb3_iobc.callbacks.BetaScheduleCallback` decays it; without one it stays constant. 0 trains
+        exactly like the parent algorithm.
+    :param guide_key: the info key that carries the guide's action for the observation returned with it
+    """
+
+    # Set by the SB3 algorithm this is mixed into.
+    env: Any
+    rollout_buffer: Any
+    action_space: spaces.Space
+    num_timesteps: int
+    _last_obs: Any
+    logger: Any
+    policy: Any
+
+    iobc_parent_name: str = "its parent algorithm"
+    """The algorithm it trains like without guides (for the no-guide warning)."""
+
+    def __init__(self, *args: Any, iobc_beta: float = 2.0, guide_key: str = "guide_action", **kwargs: Any) -> None:
+        if not np.isfinite(iobc_beta) or iobc_beta < 0:
+            raise ValueError(f"iobc_beta must be a finite number >= 0, got {iobc_beta!r}")
+        self.iobc_beta = float(iobc_beta)
+        self.iobc_beta_initial = float(iobc_beta)
+        self.guide_key = guide_key
+        self._last_guide: tuple[np.ndarray, np.ndarray] | None = None
+        self._invalid_guides = 0
+        self._guide_arrival_checked = False
+        self._other_ranks_envs = 0  # data parallel: env steps the other ranks add per step (docs/distributed.md)
+        super().__init__(*args, **kwargs)
+
+    # ------------------------------------------------------------------ setup
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        resets = reset_num_timesteps or self._last_obs is None
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)  # type: ignore[misc]
+        self._other_ranks_envs = self._setup_data_parallel()
+        if resets or self._last_guide is None:
+            self._refresh_guides_after_reset()
+        return result
+
+    def _setup_data_parallel(self) -> int:
+        """The env steps the other ranks add per step. Only IOBCRecurrentPPO's own update loop averages gradients
+        across ranks; the feed-forward parents' loops have no place to, so they refuse to run under ``torchrun``."""
+        if distributed.is_distributed():
+            raise RuntimeError(
+                f"{type(self).__name__} trains in one process only; data-parallel training (docs/distributed.md) is "
+                "IOBCRecurrentPPO's"
+            )
+        return 0
+
+    def _refresh_guides_after_reset(self) -> None:
+        """Read the guides of the observations that the last ``env.reset()`` returned (its base VecEnv's reset infos)."""
+        assert self.env is not None
+        self._last_guide = self._guides_from_infos(self.env.unwrapped.reset_infos, np.ones(self.env.num_envs, dtype=bool))
+
+    # ------------------------------------------------------------------ the guide channel
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
+        """Called once per step right after ``env.step`` and before ``rollout_buffer.add``: stage the guide of the
+        observation about to be stored, then read the guide of the new observation from this step's infos."""
+        super()._update_info_buffer(infos, dones)  # type: ignore[misc]
+        self.num_timesteps += self._other_ranks_envs  # the step count is global: the other ranks stepped as many envs
+        if dones is None or self._last_guide is None:
+            return
+        self.rollout_buffer.stage_guide(*self._last_guide)
+        self._last_guide = self._guides_from_infos(infos, dones)
+
+    def _guides_from_infos(self, infos: Any, dones: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Guide actions for the observations the VecEnv just returned.
+
+        After an auto-reset the observation is the new episode's first one, so its guide is in the reset info
+        of the BASE VecEnv (wrappers such as VecMonitor/VecNormalize keep stale ``reset_infos`` of their own).
+        """
+        assert self.env is not None
+        n = self.env.num_envs
+        action_dim = self.rollout_buffer.action_dim
+        guides = np.zeros((n, action_dim), dtype=np.float32)
+        flags = np.zeros(n, dtype=np.float32)
+        reset_infos = self.env.unwrapped.reset_infos
+        for i in range(n):
+            info = reset_infos[i] if dones[i] else infos[i]
+            raw = info.get(self.guide_key) if isinstance(info, dict) else None
+            if raw is None:
+                continue
+            action = self._check_guide(raw)
+            if action is None:
+                self._invalid_guides += 1
+                continue
+            guides[i] = action
+            flags[i] = 1.0
+        return guides, flags
+
+    def _check_guide(self, raw: Any) -> np.ndarray | None:
+        """The guide action as a flat float array of the action space, or ``None`` when it does not belong to it
+        (:func:`~sb3_iobc.common.guides.as_action_space_element`: Box bounds included, strings never)."""
+        action = as_action_space_element(raw, self.action_space)
+        return None if action is None else action.astype(np.float32).reshape(-1)
+
+    # ------------------------------------------------------------------ records
+    def _warn_if_unguided(self, guide_stats: dict[str, float]) -> None:
+        """Once per model, on its first rollout: β > 0 without a single guide action is almost always a wrong key
+        or a missing wrapper, and it would otherwise train as the plain parent algorithm without a word."""
+        if self._guide_arrival_checked:
+            return
+        self._guide_arrival_checked = True
+        if self.iobc_beta > 0 and guide_stats["guided_fraction"] == 0.0:
+            invalid = (
+                f" ({self._invalid_guides} guide actions outside the action space were skipped)"
+                if self._invalid_guides
+                else ""
+            )
+            warnings.warn(
+                f"{type(self).__name__}: iobc_beta={self.iobc_beta:g} but no observation of the first rollout came with "
+                f"a guide action in info[{self.guide_key!r}]{invalid}, so it trains as plain {self.iobc_parent_name}. "
+                "Put the guide's actions there (sb3_iobc.GuideWrapper does it for any env) or pass the env's key as "
+                "guide_key.",
+                UserWarning,
+                stacklevel=2,
+            )
+
+    def _record_iobc(self, logs: dict[str, list[float]], guide_stats: dict[str, float], impossible: float) -> None:
+        """TensorBoard scalars under ``iobc/`` (names documented in docs/tensorboard.md)."""
+        self.logger.record("iobc/beta", self.iobc_beta)
+        self.logger.record("iobc/guided_fraction", guide_stats["guided_fraction"])
+        if np.isfinite(guide_stats["guide_agreement"]):
+            self.logger.record("iobc/guide_agreement", guide_stats["guide_agreement"])
+        if logs["bc_loss"]:
+            self.logger.record("iobc/bc_loss", float(np.mean(logs["bc_loss"])))
+            self.logger.record("iobc/guide_log_prob", -float(np.mean(logs["bc_loss"])))
+        self.logger.record("iobc/invalid_guide_actions", self._invalid_guides + impossible)
+        self._invalid_guides = 0
+
+    # ------------------------------------------------------------------ saving
+    def _excluded_save_params(self) -> list[str]:
+        own = ["_last_guide", "_invalid_guides", "_guide_arrival_checked", "_other_ranks_envs"]
+        return [*super()._excluded_save_params(), *own]  # type: ignore[misc]
+
+    def save(self, path: Any, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None) -> None:
+        """SB3's save, plus a plain-JSON ``safe_manifest`` field (the policy's class and kwargs by name), from which
+        :func:`~sb3_iobc.common.safe_load.safe_load` rebuilds even policy kwargs that SB3 can only pickle."""
+        setattr(self, MANIFEST_FIELD, build_manifest(self))
+        super().save(path, exclude=exclude, include=include)  # type: ignore[misc]
+
+
+class _AddLossGradient(th.autograd.Function):
+    """``y = log_prob`` forward; backward: ``∂/∂log_prob = ∂/∂y`` and ``∂/∂bc = β``.
+
+    Joined to the parent's loss through ``y``, it makes the parent's ``loss.backward()`` compute the gradient of
+    ``loss + β·bc`` without changing ``loss`` or anything computed from ``log_prob`` (see the module docstring).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, log_prob: th.Tensor, bc_loss: th.Tensor, beta: float) -> th.Tensor:
+        ctx.beta = beta
+        ctx.bc_shape = bc_loss.shape
+        return log_prob.clone()
+
+    @staticmethod
+    def backward(ctx: Any, grad: th.Tensor) -> tuple[th.Tensor, th.Tensor, None]:
+        return grad, th.full(ctx.bc_shape, ctx.beta, dtype=grad.dtype, device=grad.device), None
+
+
+class FeedForwardIOBCMixin(IOBCMixin):
+    """:class:`IOBCMixin` plus the loss term for a parent whose ``train()`` is reused unchanged (PPO, MaskablePPO,
+    A2C): see the module docstring for the hook and why it is exact.
+
+    :param iobc_beta: initial weight β of the behavior-cloning term (see :class:`IOBCMixin`)
+    :param guide_key: the info key that carries the guide's action for the observation returned with it
+    """
+
+    rollout_buffer_class: Any
+    observation_space: spaces.Space
+
+    def _guide_buffer_class(self) -> type:
+        """The guide-aware rollout buffer for this observation space."""
+        raise NotImplementedError
+
+    def _setup_model(self) -> None:
+        # Set the buffer class only for the parent's construction, so the saved attribute stays the user's (None).
+        chosen = self.rollout_buffer_class
+        if chosen is None:
+            self.rollout_buffer_class = self._guide_buffer_class()
+        elif not hasattr(chosen, "stage_guide"):
+            raise TypeError(
+                f"{type(self).__name__}: rollout_buffer_class must store guide actions (one of sb3_iobc.common.buffers), "
+                f"got {chosen.__name__}"
+            )
+        try:
+            super()._setup_model()  # type: ignore[misc]
+        finally:
+            self.rollout_buffer_class = chosen
+
+    def train(self) -> None:
+        """The parent's ``train()``; at β > 0 its loss gains ``β·mean(-log π(a_guide|s))`` over guided steps."""
+        guide_stats = self.rollout_buffer.guide_statistics()
+        logs: dict[str, list[float]] = defaultdict(list)
+        beta = float(self.iobc_beta)
+        impossible_rows = np.zeros(self.rollout_buffer.buffer_size * self.rollout_buffer.n_envs, dtype=bool)
+        if beta > 0:
+            self.policy.evaluate_actions = self._evaluate_with_guide(self.policy.evaluate_actions, beta, logs, impossible_rows)
+        try:
+            super().train()  # type: ignore[misc]
+        finally:
+            self.policy.__dict__.pop("evaluate_actions", None)  # the class's method again
+        self._warn_if_unguided(guide_stats)
+        self._record_iobc(logs, guide_stats, float(impossible_rows.sum()))
+
+    def _evaluate_with_guide(
+        self,
+        evaluate: Callable[..., tuple[th.Tensor, th.Tensor, th.Tensor | None]],
+        beta: float,
+        logs: dict[str, list[float]],
+        impossible_rows: np.ndarray,
+    ) -> Callable[..., tuple[th.Tensor, th.Tensor, th.Tensor | None]]:
+        """``policy.evaluate_actions`` whose ``log_prob`` also carries the gradient of β·bc on this minibatch."""
+        policy = self.policy
+        buffer = self.rollout_buffer
+        discrete = isinstance(self.action_space, spaces.Discrete)
+
+        def evaluate_with_guide(obs: Any, actions: th.Tensor, *args: Any, **kwargs: Any) -> tuple[Any, th.Tensor, Any]:
+            batch = buffer.current_guides(obs)
+            guided = batch.has_guide > 0
+            if not bool(guided.any()):
+                return evaluate(obs, actions, *args, **kwargs)
+            captured: list[Any] = []
+            build = policy._get_action_dist_from_latent
+
+            def capture(latent_pi: th.Tensor) -> Any:
+                captured.append(build(latent_pi))
+                return captured[-1]
+
+            policy._get_action_dist_from_latent = capture  # the distribution evaluate_actions builds (and masks)
+            try:
+                values, log_prob, entropy = evaluate(obs, actions, *args, **kwargs)
+            finally:
+                policy.__dict__.pop("_get_action_dist_from_latent", None)
+            guide_actions = batch.guide_actions.long().flatten() if discrete else batch.guide_actions
+            if len(captured) == 1:
+                guide_log_prob = captured[0].log_prob(guide_actions)
+            else:  # a policy that builds its distribution otherwise: a second pass, the same parameters
+                _, guide_log_prob, _ = evaluate(obs, guide_actions, *args, **kwargs)
+            usable = guided & (guide_log_prob > IMPOSSIBLE_LOG_PROB)
+            impossible_rows[batch.indices[(guided & ~usable).cpu().numpy()]] = True
+            if bool(usable.any()):
+                bc_loss = -guide_log_prob[usable].mean()
+                logs["bc_loss"].append(bc_loss.item())
+                log_prob = _AddLossGradient.apply(log_prob, bc_loss, beta)
+            return values, log_prob, entropy
+
+        return evaluate_with_guide
