@@ -1,6 +1,7 @@
 """sb3-iobc: Curriculum Interleaved Online Behavior Cloning (IOBC) for Stable-Baselines3.
 
 from sb3_iobc import IOBCRecurrentPPO, BetaScheduleCallback, CurriculumCallback
+from sb3_iobc import IOBCPPO, IOBCMaskablePPO, IOBCA2C  # the feed-forward parents, one shared guide channel
 
 This is the library: it imports no env package, no rl_zoo3 and no optional extra (the application, with configs,
 the zoo and the ``sb3-iobc`` command, is :mod:`sb3_iobc.app`).
@@ -9,15 +10,19 @@ the zoo and the ``sb3-iobc`` command, is :mod:`sb3_iobc.app`).
 from sb3_iobc.callbacks import BetaScheduleCallback, CurriculumCallback
 from sb3_iobc.common.guides import GuideWrapper
 from sb3_iobc.common.safe_load import CheckpointError, UnsafeCheckpointError, safe_load
+from sb3_iobc.iobc_ff import IOBCA2C, IOBCPPO, IOBCMaskablePPO
 from sb3_iobc.iobc_ppo import AutoregressiveLstmPolicy, IOBCRecurrentPPO
 from sb3_iobc.version import __version__
 
 __all__ = [
+    "IOBCA2C",
+    "IOBCPPO",
     "AutoregressiveLstmPolicy",
     "BetaScheduleCallback",
     "CheckpointError",
     "CurriculumCallback",
     "GuideWrapper",
+    "IOBCMaskablePPO",
     "IOBCRecurrentPPO",
     "UnsafeCheckpointError",
     "__version__",

@@ -1,0 +1,86 @@
+"""IOBC for feed-forward parents: PPO, sb3-contrib's MaskablePPO and A2C, regularized towards a guide's actions.
+
+Paper: "Curriculum Interleaved Online Behavior Cloning for Complex Reinforcement Learning Applications", §3.5-3.7:
+``loss = L_parent − β·mean(log π(a_guide|s))`` over the minibatch's guided steps. Each class is its parent plus
+:class:`~sb3_iobc.common.iobc.FeedForwardIOBCMixin`: the guide channel shared with IOBCRecurrentPPO, a guide-aware
+rollout buffer (:mod:`sb3_iobc.common.buffers`), and the parent's own ``train()`` with the BC gradient joined to its
+``loss.backward()`` (the module docstring of :mod:`sb3_iobc.common.iobc` says how, and why it is exact).
+"""
+
+from __future__ import annotations
+
+from gymnasium import spaces
+from sb3_contrib import MaskablePPO
+from stable_baselines3 import A2C, PPO
+
+from sb3_iobc.common.buffers import (
+    IOBCDictRolloutBuffer,
+    IOBCMaskableDictRolloutBuffer,
+    IOBCMaskableRolloutBuffer,
+    IOBCRolloutBuffer,
+)
+from sb3_iobc.common.iobc import FeedForwardIOBCMixin
+
+
+class IOBCPPO(FeedForwardIOBCMixin, PPO):
+    """PPO with the online behavior-cloning regularizer of IOBC.
+
+    Paper: Curriculum Interleaved Online Behavior Cloning for Complex Reinforcement Learning Applications
+    (the IOBC objective, §3.6; cited in CITATION.cff). Every argument of
+    :class:`stable_baselines3.PPO` is accepted unchanged (its policies: ``MlpPolicy``, ``CnnPolicy``,
+    ``MultiInputPolicy``); in addition:
+
+    :param iobc_beta: initial weight β of the behavior-cloning term (the paper's default is 2). A
+        :class:`~sb3_iobc.callbacks.BetaScheduleCallback` decays it; without one it stays constant.
+        ``iobc_beta=0`` trains exactly like PPO (and never evaluates the guide's log-probability).
+    :param guide_key: the info key that carries the guide's action for the observation returned with it
+    """
+
+    iobc_parent_name = "PPO"
+
+    def _guide_buffer_class(self) -> type:
+        return IOBCDictRolloutBuffer if isinstance(self.observation_space, spaces.Dict) else IOBCRolloutBuffer
+
+
+class IOBCMaskablePPO(FeedForwardIOBCMixin, MaskablePPO):
+    """sb3-contrib's MaskablePPO with the online behavior-cloning regularizer of IOBC.
+
+    Paper: Curriculum Interleaved Online Behavior Cloning for Complex Reinforcement Learning Applications
+    (the IOBC objective, §3.6; cited in CITATION.cff). Every argument of
+    :class:`sb3_contrib.MaskablePPO` is accepted unchanged; in addition:
+
+    :param iobc_beta: initial weight β of the behavior-cloning term (the paper's default is 2). A
+        :class:`~sb3_iobc.callbacks.BetaScheduleCallback` decays it; without one it stays constant.
+        ``iobc_beta=0`` trains exactly like MaskablePPO (and never evaluates the guide's log-probability).
+    :param guide_key: the info key that carries the guide's action for the observation returned with it
+
+    The guide's log-probability is taken under the same action masks as the agent's (those of the step, stored in
+    the buffer): a guide action the masks forbid is not used and is counted in ``iobc/invalid_guide_actions``.
+    """
+
+    iobc_parent_name = "MaskablePPO"
+
+    def _guide_buffer_class(self) -> type:
+        return IOBCMaskableDictRolloutBuffer if isinstance(self.observation_space, spaces.Dict) else IOBCMaskableRolloutBuffer
+
+
+class IOBCA2C(FeedForwardIOBCMixin, A2C):
+    """A2C with the online behavior-cloning regularizer of IOBC.
+
+    Paper: Curriculum Interleaved Online Behavior Cloning for Complex Reinforcement Learning Applications
+    (the IOBC objective, §3.6; cited in CITATION.cff). Every argument of
+    :class:`stable_baselines3.A2C` is accepted unchanged; in addition:
+
+    :param iobc_beta: initial weight β of the behavior-cloning term (the paper's default is 2). A
+        :class:`~sb3_iobc.callbacks.BetaScheduleCallback` decays it; without one it stays constant.
+        ``iobc_beta=0`` trains exactly like A2C (and never evaluates the guide's log-probability).
+    :param guide_key: the info key that carries the guide's action for the observation returned with it
+
+    A2C's one update per rollout is over all ``n_steps * n_envs`` steps, so the BC term is the mean over all the
+    rollout's guided steps.
+    """
+
+    iobc_parent_name = "A2C"
+
+    def _guide_buffer_class(self) -> type:
+        return IOBCDictRolloutBuffer if isinstance(self.observation_space, spaces.Dict) else IOBCRolloutBuffer
