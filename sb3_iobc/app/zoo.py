@@ -44,10 +44,17 @@ from stable_baselines3.common.callbacks import (
 )
 
 from sb3_iobc.common import distributed
+from sb3_iobc.iobc_ff import IOBCA2C, IOBCPPO, IOBCMaskablePPO
 from sb3_iobc.iobc_ppo import IOBCRecurrentPPO
 from sb3_iobc.tensorboard import DashboardCallback
 
-ALGO_NAMES: dict[str, type] = {"iobc_ppo_lstm": IOBCRecurrentPPO, "ppo_lstm": RecurrentPPO}
+ALGO_NAMES: dict[str, type] = {
+    "iobc_ppo_lstm": IOBCRecurrentPPO,
+    "ppo_lstm": RecurrentPPO,
+    "iobc_ppo": IOBCPPO,
+    "iobc_maskable_ppo": IOBCMaskablePPO,
+    "iobc_a2c": IOBCA2C,
+}
 
 
 class DataParallelRecurrentPPO(IOBCRecurrentPPO):
@@ -77,6 +84,8 @@ ALLOWED_NAMES: frozenset[str] = frozenset(
         "sb3_iobc.AutoregressiveLstmPolicy",
         "sb3_iobc.iobc_ppo.policies.AutoregressiveLstmPolicy",
         "sb3_iobc.common.extractors.TokenObsExtractor",
+        "sb3_iobc.app.zoo_guides.AllActionsAllowed",
+        "sb3_iobc.app.zoo_guides.LeanCartPoleGuide",
         "sb3_iobc.callbacks.BetaScheduleCallback",
         "sb3_iobc.callbacks.CurriculumCallback",
         "sb3_iobc.tensorboard.DashboardCallback",
