@@ -342,3 +342,28 @@ def test_zoo_configs_build_and_train_on_cartpole(algo: str) -> None:
     model.learn(64)
     assert model.logger.name_to_value["iobc/guided_fraction"] > 0.9
     assert "iobc/bc_loss" in model.logger.name_to_value
+
+
+@pytest.mark.parametrize("kind", ["multidiscrete", "box", "multibinary"])
+def test_every_action_space_kind_learns_from_the_guide(kind: str) -> None:
+    model = IOBCPPO("MlpPolicy", _env(IOBCPPO, kind=kind), iobc_beta=1.0, seed=0, **_learning(IOBCPPO))
+    model.learn(128)
+    first = model.logger.name_to_value["iobc/guide_log_prob"]
+    model.learn(1000, reset_num_timesteps=False)
+    last = model.logger.name_to_value["iobc/guide_log_prob"]
+    assert np.isfinite(first) and last > first + 0.3, (first, last)
+    assert all(th.isfinite(p).all() for p in model.policy.parameters())
+
+
+def test_dict_observations_use_the_dict_buffer() -> None:
+    from sb3_iobc.common.buffers import IOBCDictRolloutBuffer
+    from tests.toy_envs import TokenTargetEnv
+
+    model = IOBCPPO("MultiInputPolicy", make_vec_env(TokenTargetEnv, n_envs=2, seed=0), iobc_beta=1.0, seed=0,
+                    **_learning(IOBCPPO))  # fmt: skip
+    assert isinstance(model.rollout_buffer, IOBCDictRolloutBuffer)
+    model.learn(128)
+    first = model.logger.name_to_value["iobc/guide_log_prob"]
+    model.learn(1000, reset_num_timesteps=False)
+    assert model.logger.name_to_value["iobc/guide_log_prob"] > first + 0.3
+    assert model.logger.name_to_value["iobc/guided_fraction"] == 1.0
