@@ -263,12 +263,12 @@ def test_the_guide_makes_the_difference_on_a_sparse_task(cls: type) -> None:
 
 def test_maskable_guides_the_masks_forbid_are_counted_not_used() -> None:
     model = IOBCMaskablePPO("MlpPolicy", _env(IOBCMaskablePPO, env_cls=ForbiddenGuideEnv), iobc_beta=2.0, seed=0,
-                            **_kwargs(IOBCMaskablePPO, n_epochs=1))  # fmt: skip
+                            **_kwargs(IOBCMaskablePPO, n_epochs=3))  # fmt: skip
     model.learn(64)
     logged = model.logger.name_to_value
     assert logged["iobc/guided_fraction"] == 1.0  # in the action space, so stored
     assert "iobc/bc_loss" not in logged  # but impossible under the step's masks
-    assert logged["iobc/invalid_guide_actions"] == 64  # each row once, not once per minibatch
+    assert logged["iobc/invalid_guide_actions"] == 64  # each row once, not once per epoch (3 here)
     assert all(th.isfinite(p).all() for p in model.policy.parameters())
 
 
