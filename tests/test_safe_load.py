@@ -595,3 +595,21 @@ def test_a_file_object(saved: dict[str, Path]) -> None:
     _assert_same_tree(model.get_parameters(), safe_load(saved["cartpole"], env=_env("cartpole")).get_parameters(), "p")
     with pytest.raises(CheckpointError, match="<model stream>: not a readable zip archive"):
         safe_load(io.BytesIO(b"nope"), env=_env("cartpole"))
+
+
+@pytest.mark.parametrize("name", ["IOBCPPO", "IOBCA2C"])
+def test_the_feed_forward_iobc_algorithms_load_safely(name: str, tmp_path: Path) -> None:
+    """IOBCPPO / IOBCA2C zips rebuild with the same parameters and predictions as SB3's load gives."""
+    import sb3_iobc
+
+    algorithm = getattr(sb3_iobc, name)
+    env = make_vec_env("CartPole-v1", n_envs=1, seed=0)
+    model = algorithm("MlpPolicy", env, n_steps=8, seed=0, device="cpu", **({"batch_size": 8} if name == "IOBCPPO" else {}))
+    model.learn(16)
+    model.save(tmp_path / "ff.zip")
+    trusted = algorithm.load(tmp_path / "ff.zip", device="cpu")
+    safe = safe_load(tmp_path / "ff.zip", env=env, algorithm=algorithm, device="cpu")
+    for (key, a), (_, b) in zip(trusted.policy.state_dict().items(), safe.policy.state_dict().items(), strict=True):
+        assert th.equal(a, b), key
+    obs = env.reset()
+    assert np.array_equal(trusted.predict(obs, deterministic=True)[0], safe.predict(obs, deterministic=True)[0])

@@ -772,10 +772,13 @@ def safe_load(
     """
     from sb3_contrib import RecurrentPPO
 
+    from sb3_iobc.common.iobc import IOBCMixin
     from sb3_iobc.iobc_ppo import IOBCRecurrentPPO
 
-    if algorithm is not None and not (isinstance(algorithm, type) and issubclass(algorithm, RecurrentPPO)):
-        raise TypeError(f"safe_load: algorithm must be a subclass of sb3_contrib.RecurrentPPO, got {algorithm!r}")
+    if algorithm is not None and not (isinstance(algorithm, type) and issubclass(algorithm, RecurrentPPO | IOBCMixin)):
+        raise TypeError(
+            f"safe_load: algorithm must be sb3_contrib.RecurrentPPO or an IOBC algorithm (a subclass), got {algorithm!r}"
+        )
     algo: Any = IOBCRecurrentPPO if algorithm is None else algorithm
     if env is not None and (observation_space is not None or action_space is not None):
         raise TypeError("safe_load: give env= or observation_space= and action_space=, not both")
