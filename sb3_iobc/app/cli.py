@@ -318,37 +318,9 @@ def write_video(path: Path, frames: list[Any], fps: int) -> None:
         imageio.mimwrite(path, frames, fps=fps, codec="libx264", macro_block_size=1)
 
 
-def _guide_actor(name: str, env: Any, seed: int) -> Any:
-    """A ReLeGSim rule agent that acts on the env's simulation (application code: it may import rule_agents)."""
-    from rule_agents.evaluate import AGENTS
-
-    base = env.unwrapped
-    if not hasattr(base, "sim") or not hasattr(base, "language"):
-        raise UsageError(f"--guide {name}: the rule agents play ReLeGSim envs only, not {type(base).__name__}")
-    guide = AGENTS[name](base.language, seed)
-
-    def act(obs: Any, episode_start: bool) -> Any:
-        if episode_start:
-            guide.reset(base.sim)
-        return guide.act(base.sim)
-
-    return act
-
-
-def _model_actor(model: Any, deterministic: bool) -> Any:
-    from sb3_iobc.common.acting import RecurrentActor
-
-    actor = RecurrentActor(model, deterministic)
-
-    def act(obs: Any, episode_start: bool) -> Any:
-        if episode_start:
-            actor.reset()
-        return actor(obs)
-
-    return act
-
-
 def cmd_watch(args: argparse.Namespace, extra: list[str]) -> int:
+    from sb3_iobc.app.actors import guide_actor, model_actor
+
     if (args.model is None) == (args.guide is None):
         raise UsageError("give exactly one of MODEL or --guide")
     out = check_video_output(args.out, args.fps)
@@ -365,9 +337,12 @@ def cmd_watch(args: argparse.Namespace, extra: list[str]) -> int:
         model = load_model(args.model, env, args.unsafe_load)
         if args.unsafe_load:  # the safe loader has compared the spaces already
             check_spaces(model, env, args.env)
-        act = _model_actor(model, not args.stochastic)
+        act = model_actor(model, not args.stochastic)
     else:
-        act = _guide_actor(args.guide, env, args.seed)
+        base = env.unwrapped
+        if not hasattr(base, "sim") or not hasattr(base, "language"):
+            raise UsageError(f"--guide {args.guide}: the rule agents play ReLeGSim envs only, not {type(base).__name__}")
+        act = guide_actor(args.guide, env, args.seed)
     obs, info = env.reset(seed=args.seed)
     frames, done, steps, total = [env.render()], False, 0, 0.0
     while not done and steps < args.max_steps:

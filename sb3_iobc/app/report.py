@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_iobc.app.actors import Actor
 from sb3_iobc.callbacks import wilson_interval
 
 GUIDES = ("move", "flank", "random")
@@ -59,42 +60,21 @@ class Episode:
 
 
 # ---------------------------------------------------------------------------------------------- playing
-Actor = Callable[[dict[str, np.ndarray], bool], np.ndarray]
 
 
 def _actors(models: dict[str, Any], guides: Sequence[str], env: Any) -> list[tuple[str, str, Callable[[int], Actor]]]:
     """``(agent name, play, factory(seed) -> act(obs, episode_start))`` for every model (both plays) and guide."""
-    from rule_agents.evaluate import AGENTS
-    from sb3_iobc.common.acting import RecurrentActor
+    from sb3_iobc.app.actors import guide_actor, model_actor
 
-    out: list[tuple[str, str, Callable[[int], Actor]]] = []
-    for name, model in models.items():
-        for play, deterministic in (("deterministic", True), ("stochastic", False)):
+    def of_model(model: Any, deterministic: bool) -> Callable[[int], Actor]:
+        return lambda seed: model_actor(model, deterministic)  # a model's randomness is its own, not the seed's
 
-            def make(seed: int, model: Any = model, deterministic: bool = deterministic) -> Actor:
-                actor = RecurrentActor(model, deterministic)
+    def of_guide(name: str) -> Callable[[int], Actor]:
+        return lambda seed: guide_actor(name, env, seed)
 
-                def act(obs: dict[str, np.ndarray], start: bool) -> np.ndarray:
-                    if start:
-                        actor.reset()
-                    return np.asarray(actor(obs))
-
-                return act
-
-            out.append((name, play, make))
-    for guide_name in guides:
-
-        def make_guide(seed: int, guide_name: str = guide_name) -> Actor:
-            guide = AGENTS[guide_name](env.language, seed)
-
-            def act(obs: dict[str, np.ndarray], start: bool) -> np.ndarray:
-                if start:
-                    guide.reset(env.sim)
-                return np.asarray(guide.act(env.sim))
-
-            return act
-
-        out.append((f"guide {guide_name}", "as it plays", make_guide))
+    out = [(name, play, of_model(model, deterministic)) for name, model in models.items()
+           for play, deterministic in (("deterministic", True), ("stochastic", False))]  # fmt: skip
+    out += [(f"guide {name}", "as it plays", of_guide(name)) for name in guides]
     return out
 
 
