@@ -47,6 +47,9 @@ TASKS = {
 }
 """Short names of the BabyAI tasks this script knows. Each has one mission, so the image alone names the goal."""
 
+DEFAULT_STEPS = {"GoToRedBallGrey": 30_720, "KeyCorridorS3R1": 61_440, "OneRoomS8": 30_720, "UnlockLocal": 61_440}
+"""Budgets (multiples of a rollout, 8 x 128 steps) that fit 20 runs into about 45 minutes of one core."""
+
 ARMS = ("iobc", "baseline")
 N_ENVS = 8
 HYPERPARAMETERS: dict[str, Any] = {
@@ -328,8 +331,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--tasks", nargs="+", default=["GoToRedBallGrey", "KeyCorridorS3R1"], choices=list(TASKS))
     parser.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    parser.add_argument("--steps", type=int, nargs="+", default=[30_720, 61_440],
-                        help="env steps per run: one for every task, or one per task")  # fmt: skip
+    parser.add_argument("--steps", type=int, nargs="+", default=None,
+                        help="env steps per run: one for every task, or one per task (default: DEFAULT_STEPS)")  # fmt: skip
     parser.add_argument("--evals", type=int, default=10, help="evaluations per run after step 0, evenly spaced")
     parser.add_argument("--eval-episodes", type=int, default=30, help="held-out episodes per evaluation")
     parser.add_argument("--decay-fraction", type=float, default=0.5, help="share of the budget over which β reaches 0")
@@ -337,9 +340,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--summary-only", action="store_true")
     args = parser.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    if len(args.steps) not in (1, len(args.tasks)):
+    if args.steps is None:
+        budgets = {task: DEFAULT_STEPS[task] for task in args.tasks}
+    elif len(args.steps) in (1, len(args.tasks)):
+        budgets = dict(zip(args.tasks, args.steps * len(args.tasks) if len(args.steps) == 1 else args.steps, strict=True))
+    else:
         parser.error("--steps takes one budget, or one per task")
-    budgets = dict(zip(args.tasks, args.steps * len(args.tasks) if len(args.steps) == 1 else args.steps, strict=True))
     out = Path(args.out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     guide_file = out / "guide.json"
