@@ -1,0 +1,278 @@
+"""Why level 3's advantage is lost in the curriculum (issue #21 §1): the recorded runs, and the flanking guide's labels.
+
+    python experiments/level3_diagnosis.py curves experiments/out/spatial_head experiments/out/spatial_head_6d35bb7 \
+        experiments/out/spatial_head_c21a827 experiments/out/adaptive_beta --out experiments/out/level3_diagnosis
+    python experiments/level3_diagnosis.py labels --episodes 40 --out experiments/out/level3_diagnosis
+
+``curves`` reads compare runs (``sb3-iobc compare`` JSONs: a row per rollout with β, the highest unlocked level and
+each level's windowed win rate) and no CPU beyond that: per run, level 3's windowed win rate in four phases of the
+run (β ≥ 1; 0 < β < 1; β = 0 while level 3 is still the highest level; any β once level 4 is open, where level 3's
+sampling share falls from 3/6 to 3/10 and 3/15 under the linear sampling), its peak and its final value, as
+``curves.md`` and one figure per folder ``curves_<folder>.png`` (level 3's win rate, β and level 3's sampling share
+over the run).
+
+``labels`` plays level-3 episodes (``ReLeGSim-Small``'s 32x32 maps, the env's own flanking guide online) with four
+acting policies, the guide's sentence executed with probability 1, 0.5 and 0 (the empty sentence otherwise), and a
+random valid sentence, and records at every step what the online guide answers and in which of its phases it is:
+``pre`` (no enemy detected yet), ``flank`` (flank points assigned, not attacking yet), ``attack``. It counts the
+flank-phase steps whose label is the empty sentence although a unit is not on its way to its flank point: there
+the guide's answer depends on its memory (it spoke the flank order once, when it assigned the points), not on the
+state, so IOBC is taught "say nothing" in states where the guide itself would be flanking. ``labels.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from relegsim_env.core.sim import MOVE, Simulation
+from rule_agents.flanking import IN_POSITION, FlankingAttackAgent
+
+LEVEL = 3
+MAP_SIZE = 32  # ReLeGSim-Small
+NUM_LEVELS = 6
+
+
+def off_course(unit: Any, point: tuple[int, int]) -> bool:
+    """Neither within ``IN_POSITION`` of its flank point nor under a move order to (within ``IN_POSITION`` of) it."""
+    if math.dist((unit.x, unit.y), point) <= IN_POSITION:
+        return False
+    return not (unit.order == MOVE and math.dist(unit.order_args, point) <= IN_POSITION)
+
+
+class ConsistentFlankingAttackAgent(FlankingAttackAgent):
+    """The flanking guide with its flank order re-issued while a unit is off its flank course (the proposed fix).
+
+    :class:`~rule_agents.flanking.FlankingAttackAgent` speaks ``move left|right`` once per unit, when it assigns the
+    unit's flank point, and then says nothing until the attack, whatever the unit does: under IOBC, where the agent's
+    own sentence is executed, an agent that did not flank is labelled "say nothing" for up to ``FLANK_TIMEOUT`` steps.
+    Here, before each flank-phase answer, a unit whose order is not a move to within ``IN_POSITION`` of its flank
+    point loses that point, so the parent assigns it anew (from the unit's cell now, as the simulation computes the
+    point of a ``move left|right`` given now) and speaks the order again. When the guide's own orders are executed
+    its units are always on course, so it plays exactly the parent's episodes.
+    """
+
+    def commands(self, sim: Simulation) -> list[Any]:
+        if getattr(self, "attacking", True) is False and self.flank_points:
+            for u in sim.alive_own():
+                if u.index in self.flank_points and off_course(u, self.flank_points[u.index]):
+                    del self.flank_points[u.index]
+        return super().commands(sim)
+
+
+GUIDES = {"original": "rule_agents.flanking:FlankingAttackAgent",
+          "consistent": f"{__name__}:ConsistentFlankingAttackAgent"}  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------------- curves
+def level3_share(max_level: int) -> float:
+    """Level 3's probability under the curriculum's linear sampling (weight ∝ level index over the open levels)."""
+    return LEVEL / sum(range(1, max_level + 1)) if max_level >= LEVEL else 0.0
+
+
+def phases(run: dict[str, Any]) -> dict[str, Any]:
+    """Level 3's windowed win rate per phase of one run, its peak and final value, and where β and level 4 came."""
+    rows = [r for r in run["rows"] if str(LEVEL) in r["win_rates"]]
+    out: dict[str, Any] = {"variant": run["variant"], "seed": run["seed"], "timesteps": run["timesteps"]}
+    groups: dict[str, list[float]] = {"beta>=1": [], "0<beta<1": [], "beta=0,L3 top": [], "L4+ open": []}
+    for r in rows:
+        rate, beta = r["win_rates"][str(LEVEL)], r.get("beta", 0.0)
+        key = "L4+ open" if r["max_level"] > LEVEL else "beta>=1" if beta >= 1 else "0<beta<1" if beta > 0 else "beta=0,L3 top"
+        groups[key].append(rate)
+    out["phases"] = {k: (float(np.mean(v)) if v else None, len(v)) for k, v in groups.items()}
+    if rows:
+        peak = max(rows, key=lambda r: r["win_rates"][str(LEVEL)])
+        out["peak"], out["peak_step"], out["peak_beta"] = peak["win_rates"][str(LEVEL)], peak["steps"], peak.get("beta", 0.0)
+        out["final"] = rows[-1]["win_rates"][str(LEVEL)]
+        late = [r["win_rates"][str(LEVEL)] for r in rows if r["steps"] >= 2 / 3 * run["timesteps"]]
+        out["last_third"] = float(np.mean(late)) if late else None
+    beta0 = next((r["steps"] for r in run["rows"] if r.get("beta", 0.0) == 0.0), None)
+    out["beta0_step"] = beta0 if any(r.get("beta", 0.0) > 0 for r in run["rows"]) else None
+    out["level3_at"] = run["rows"][-1]["reached_at"].get(str(LEVEL))
+    out["level4_at"] = run["rows"][-1]["reached_at"].get(str(LEVEL + 1))
+    return out
+
+
+def _cell(value: float | None, n: int) -> str:
+    return "-" if value is None else f"{value:.2f} ({n})"
+
+
+def curves(folders: Sequence[Path], out: Path) -> str:
+    lines = [
+        "Level 3's windowed win rate, mean over the rollouts of each phase (rollouts in brackets); the phases: "
+        "β ≥ 1, 0 < β < 1, β = 0 with level 3 still the highest open level, and level 4 or higher open (any β; "
+        "level 3's sampling share 0.30 with 4 levels open, 0.20 with 5).",
+        "",
+        "| folder | variant | seed | L3 open at | β = 0 from | L4 open at | β ≥ 1 | 0 < β < 1 | β = 0, L3 top | L4+ open "
+        "| peak (step, β) | last third | final |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|",
+    ]
+    for folder in folders:
+        runs = [json.loads(p.read_text()) for p in sorted(folder.glob("*_s*.json")) if ".partial" not in p.name]
+        for run in runs:
+            p = phases(run)
+            if "peak" not in p:
+                continue
+            ph = p["phases"]
+            beta0 = "never" if p["beta0_step"] is None else f"{p['beta0_step']:,}"
+            level4 = "never" if p["level4_at"] is None else f"{p['level4_at']:,}"
+            lines.append(
+                f"| {folder.name} | {p['variant']} | {p['seed']} | {p['level3_at']:,} | {beta0} | {level4} | "
+                + " | ".join(_cell(*ph[k]) for k in ("beta>=1", "0<beta<1", "beta=0,L3 top", "L4+ open"))
+                + f" | {p['peak']:.2f} ({p['peak_step']:,}, {p['peak_beta']:.2f}) | {p['last_third']:.2f} | {p['final']:.2f} |"
+            )
+        _plot_folder(folder, runs, out)
+    text = "\n".join(lines) + "\n"
+    (out / "curves.md").write_text(text)
+    return text
+
+
+def _plot_folder(folder: Path, runs: list[dict[str, Any]], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    variants = sorted({r["variant"] for r in runs})
+    fig, axes = plt.subplots(len(variants), 1, figsize=(8, 2.6 * len(variants)), sharex=True, squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, variant in zip(axes[:, 0], variants, strict=True):
+        twin = ax.twinx()
+        for k, run in enumerate(r for r in runs if r["variant"] == variant):
+            rows = run["rows"]
+            color = colors[k % len(colors)]
+            l3 = [(r["steps"], r["win_rates"][str(LEVEL)]) for r in rows if str(LEVEL) in r["win_rates"]]
+            ax.plot([s for s, _ in l3], [w for _, w in l3], color=color, lw=1.2, label=f"s{run['seed']} L3 win rate")
+            twin.plot([r["steps"] for r in rows], [r.get("beta", 0.0) / 2 for r in rows], color=color, ls="--", lw=0.8)
+            twin.plot([r["steps"] for r in rows], [level3_share(r["max_level"]) for r in rows], color=color, ls=":", lw=1)
+            at4 = rows[-1]["reached_at"].get(str(LEVEL + 1))
+            if at4 is not None:
+                ax.axvline(at4, color=color, lw=0.6, alpha=0.6)
+        ax.set_ylim(0, 1)
+        twin.set_ylim(0, 1.05)
+        ax.set_ylabel(f"{variant}\nL3 windowed win rate")
+        twin.set_ylabel("β / 2 (dashed), L3 share (dotted)", fontsize=7)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("env steps (thin vertical: level 4 opens)")
+    fig.suptitle(f"{folder}: level 3 against β and its sampling share", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / f"curves_{folder.name}.png", dpi=100)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------------- labels
+def _sentence_kind(commands: list[Any]) -> str:
+    if not commands:
+        return "empty"
+    kinds = set()
+    for c in commands:
+        verb = getattr(c, "verb", type(c).__name__)
+        kinds.add("move side" if verb == "move" and getattr(c, "side", None) else verb)
+    return "+".join(sorted(kinds))
+
+
+def play_labels(policy: str, episodes: int, guide_name: str = "original", seed: int = 0) -> dict[str, Any]:
+    """Level-3 episodes acted by ``policy`` (``guide:<p>`` or ``random``), the online guide's labels counted."""
+    from relegsim_env.env import ReLeGSimEnv
+    from rule_agents.random_agent import RandomValidAgent
+
+    env = ReLeGSimEnv(level=LEVEL, map_size=MAP_SIZE, guides={LEVEL: GUIDES[guide_name]})
+    rng = np.random.default_rng(seed)
+    random_agent = RandomValidAgent(env.language, seed=seed)
+    empty = env.language.encode([])
+    steps = Counter()  # (phase, label kind) -> steps
+    stale = flank_orders = wins = timeouts = 0
+    flank_steps_per_episode = []
+    for episode in range(episodes):
+        obs, info = env.reset(seed=10_000 + episode)
+        guide = env._guide  # the online guide of this episode (the env's own FlankingAttackAgent)
+        done, in_flank = False, 0
+        while not done:
+            sim = env.sim
+            label = info.get("guide_action")
+            commands = env.language.parse(label, obs["token_mask"])[0] if label is not None else []
+            kind = _sentence_kind(commands)
+            phase = "attack" if guide.attacking else "flank" if guide.flank_points else "pre"
+            steps[(phase, kind)] += 1
+            flank_orders += sum(1 for c in commands if getattr(c, "side", None) and c.verb == "move")
+            if phase == "flank":
+                in_flank += 1
+                if kind == "empty":
+                    stale += any(off_course(u, guide.flank_points[u.index]) for u in sim.alive_own()
+                                 if u.index in guide.flank_points)  # fmt: skip
+            if policy == "random":
+                action = random_agent.act(sim)
+            else:
+                p = float(policy.split(":")[1])
+                action = label if label is not None and rng.random() < p else empty
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        wins += int(bool(info.get("is_success")))
+        timeouts += int(in_flank >= 60)
+        flank_steps_per_episode.append(in_flank)
+    total = sum(steps.values())
+    flank_total = sum(v for (ph, _), v in steps.items() if ph == "flank")
+    flank_empty = steps[("flank", "empty")]
+    return {
+        "guide": guide_name, "policy": policy, "episodes": episodes, "steps": total, "win_rate": wins / episodes,
+        "empty_share": sum(v for (_, k), v in steps.items() if k == "empty") / total,
+        "flank_orders_per_episode": flank_orders / episodes, "flank_steps": flank_total,
+        "flank_empty": flank_empty, "flank_empty_off_course": stale,
+        "flank_empty_off_course_share_of_flank": stale / flank_total if flank_total else float("nan"),
+        "flank_phase_timeouts": timeouts, "mean_flank_steps": float(np.mean(flank_steps_per_episode)),
+        "by_phase": {f"{ph}/{k}": v for (ph, k), v in sorted(steps.items())},
+    }  # fmt: skip
+
+
+def labels(episodes: int, out: Path) -> str:
+    policies = ("guide:1.0", "guide:0.5", "guide:0.0", "random")
+    results = [play_labels(policy, episodes, guide) for guide in GUIDES for policy in policies]
+    (out / "labels.json").write_text(json.dumps(results, indent=1))
+    lines = [
+        f"The flanking guide online on {episodes} level-3 episodes (32x32, reset seeds 10 000 +), per acting policy "
+        "('guide:p': the guide's sentence executed with probability p, else the empty sentence); 'original' is "
+        "`rule_agents.flanking.FlankingAttackAgent` (the env's level-3 guide), 'consistent' the same with its flank "
+        "order re-issued while a unit is off course (`ConsistentFlankingAttackAgent` in this script).",
+        "",
+        "| guide | acting policy | win rate | steps | empty labels | flank orders spoken per episode | flank-phase steps "
+        "| of which empty although a unit is off its flank course | flank phases of ≥ 60 steps (timeout) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in results:
+        lines.append(
+            f"| {r['guide']} | {r['policy']} | {r['win_rate']:.2f} | {r['steps']} | {r['empty_share']:.0%} | "
+            f"{r['flank_orders_per_episode']:.2f} | {r['flank_steps']} | {r['flank_empty_off_course']} "
+            f"({r['flank_empty_off_course_share_of_flank']:.0%}) | {r['flank_phase_timeouts']}/{r['episodes']} |"
+        )
+    lines += ["", "Labels by the guide's phase and the kind of sentence (steps):", ""]
+    for r in results:
+        lines.append(f"- {r['guide']}, {r['policy']}: " + ", ".join(f"{k} {v}" for k, v in r["by_phase"].items()))
+    text = "\n".join(lines) + "\n"
+    (out / "labels.md").write_text(text)
+    return text
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("curves", help="level 3 against β and its sampling share in recorded compare runs")
+    c.add_argument("folders", nargs="+", type=Path)
+    c.add_argument("--out", type=Path, default=Path("experiments/out/level3_diagnosis"))
+    lab = sub.add_parser("labels", help="the online flanking guide's labels under several acting policies")
+    lab.add_argument("--episodes", type=int, default=40)
+    lab.add_argument("--out", type=Path, default=Path("experiments/out/level3_diagnosis"))
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    print(curves(args.folders, args.out) if args.command == "curves" else labels(args.episodes, args.out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
