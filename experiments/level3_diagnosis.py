@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import time
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
@@ -67,8 +68,10 @@ class ConsistentFlankingAttackAgent(FlankingAttackAgent):
         return super().commands(sim)
 
 
-GUIDES = {"original": "rule_agents.flanking:FlankingAttackAgent",
-          "consistent": f"{__name__}:ConsistentFlankingAttackAgent"}  # fmt: skip
+GUIDES = {
+    "original": "rule_agents.flanking:FlankingAttackAgent",
+    "consistent": "level3_diagnosis:ConsistentFlankingAttackAgent",
+}  # the second: experiments/ is on sys.path (this script runs from there)
 
 
 # ---------------------------------------------------------------------------------------------------- curves
@@ -188,7 +191,7 @@ def play_labels(policy: str, episodes: int, guide_name: str = "original", seed: 
     random_agent = RandomValidAgent(env.language, seed=seed)
     empty = env.language.encode([])
     steps = Counter()  # (phase, label kind) -> steps
-    stale = flank_orders = wins = timeouts = 0
+    stale = flank_orders = flank_orders_at_start = wins = timeouts = 0
     flank_steps_per_episode = []
     for episode in range(episodes):
         obs, info = env.reset(seed=10_000 + episode)
@@ -201,7 +204,9 @@ def play_labels(policy: str, episodes: int, guide_name: str = "original", seed: 
             kind = _sentence_kind(commands)
             phase = "attack" if guide.attacking else "flank" if guide.flank_points else "pre"
             steps[(phase, kind)] += 1
-            flank_orders += sum(1 for c in commands if getattr(c, "side", None) and c.verb == "move")
+            spoken = sum(1 for c in commands if getattr(c, "side", None) and c.verb == "move")
+            flank_orders += spoken
+            flank_orders_at_start += spoken if sim.t == 0 else 0
             if phase == "flank":
                 in_flank += 1
                 if kind == "empty":
@@ -223,7 +228,9 @@ def play_labels(policy: str, episodes: int, guide_name: str = "original", seed: 
     return {
         "guide": guide_name, "policy": policy, "episodes": episodes, "steps": total, "win_rate": wins / episodes,
         "empty_share": sum(v for (_, k), v in steps.items() if k == "empty") / total,
-        "flank_orders_per_episode": flank_orders / episodes, "flank_steps": flank_total,
+        "flank_orders_per_episode": flank_orders / episodes,
+        "flank_orders_at_first_step_share": flank_orders_at_start / flank_orders if flank_orders else float("nan"),
+        "flank_steps": flank_total,
         "flank_empty": flank_empty, "flank_empty_off_course": stale,
         "flank_empty_off_course_share_of_flank": stale / flank_total if flank_total else float("nan"),
         "flank_phase_timeouts": timeouts, "mean_flank_steps": float(np.mean(flank_steps_per_episode)),
@@ -241,15 +248,17 @@ def labels(episodes: int, out: Path) -> str:
         "`rule_agents.flanking.FlankingAttackAgent` (the env's level-3 guide), 'consistent' the same with its flank "
         "order re-issued while a unit is off course (`ConsistentFlankingAttackAgent` in this script).",
         "",
-        "| guide | acting policy | win rate | steps | empty labels | flank orders spoken per episode | flank-phase steps "
+        "| guide | acting policy | win rate | steps | empty labels | flank orders spoken per episode (share at the first "
+        "step) | flank-phase steps "
         "| of which empty although a unit is off its flank course | flank phases of ≥ 60 steps (timeout) |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in results:
         lines.append(
             f"| {r['guide']} | {r['policy']} | {r['win_rate']:.2f} | {r['steps']} | {r['empty_share']:.0%} | "
-            f"{r['flank_orders_per_episode']:.2f} | {r['flank_steps']} | {r['flank_empty_off_course']} "
-            f"({r['flank_empty_off_course_share_of_flank']:.0%}) | {r['flank_phase_timeouts']}/{r['episodes']} |"
+            f"{r['flank_orders_per_episode']:.2f} ({r['flank_orders_at_first_step_share']:.0%}) | {r['flank_steps']} | "
+            f"{r['flank_empty_off_course']} ({r['flank_empty_off_course_share_of_flank']:.0%}) | "
+            f"{r['flank_phase_timeouts']}/{r['episodes']} |"
         )
     lines += ["", "Labels by the guide's phase and the kind of sentence (steps):", ""]
     for r in results:
@@ -257,6 +266,83 @@ def labels(episodes: int, out: Path) -> str:
     text = "\n".join(lines) + "\n"
     (out / "labels.md").write_text(text)
     return text
+
+
+# ---------------------------------------------------------------------------------------------------- run
+def instrumented_run(guide_name: str, seed: int, steps: int, out: Path) -> dict[str, Any]:
+    """One curriculum run of compare's ``iobc`` arm on ReLeGSim-Small with level 3 guided by ``guide_name``.
+
+    Built by compare's own :func:`sb3_iobc.app.compare.runner.build` (the zoo's CPU entry, β = 2 decayed over half
+    the budget), so its rows extend those of ``sb3-iobc compare`` (``steps``, ``max_level``, ``win_rates``, ``beta``)
+    with, per rollout: the agent's agreement with its guide on level 3 (``iobc/guide_agreement/level_3``), the last
+    update's BC loss (all levels), the level-3 episodes so far, and, from a shadow copy of the *original* flanking
+    guide that watches the level-3 episodes, its flank-phase steps and how many of them it labelled "say nothing"
+    while a unit was off its flank course (the stale labels it would have given this agent).
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from sb3_iobc.app.compare.runner import RunSpec, build
+
+    extra = {"env_kwargs": {"guides": {LEVEL: GUIDES[guide_name]}}} if guide_name != "original" else {}
+    spec = RunSpec("iobc", seed, steps, "ReLeGSim-Small-v0", str(out), extra=extra,
+                   trusted_modules=("level3_diagnosis",) if extra else ())  # fmt: skip
+    model, callbacks, curriculum = build(spec)
+    venv = model.get_env()
+    while hasattr(venv, "venv"):
+        venv = venv.venv
+    envs = [e.unwrapped for e in venv.envs]
+
+    class Instruments(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.rows: list[dict[str, Any]] = []
+            self.shadows: list[FlankingAttackAgent | None] = [None] * len(envs)
+            self.flank = self.stale = 0
+
+        def _watch(self, i: int, env: Any) -> None:
+            shadow = self.shadows[i]
+            if env.sim is None or env.sim.level.index != LEVEL or env.sim.outcome is not None:
+                self.shadows[i] = None
+                return
+            if shadow is None or env.sim.t == 0:
+                shadow = self.shadows[i] = FlankingAttackAgent(env.language)
+                shadow.reset(env.sim)
+            said = shadow.commands(env.sim)  # what the original guide would answer for this observation
+            if not shadow.attacking and shadow.flank_points:
+                self.flank += 1
+                self.stale += not said and any(
+                    off_course(u, shadow.flank_points[u.index]) for u in env.sim.alive_own() if u.index in shadow.flank_points
+                )
+
+        def _on_training_start(self) -> None:
+            for i, env in enumerate(envs):
+                self._watch(i, env)
+
+        def _on_step(self) -> bool:
+            for i, env in enumerate(envs):
+                self._watch(i, env)
+            return True
+
+        def _on_rollout_end(self) -> None:
+            logged = self.model.logger.name_to_value
+            self.rows.append({
+                "steps": int(self.model.num_timesteps), "max_level": curriculum.max_level,
+                "win_rates": {str(k): v for k, v in curriculum.win_rates().items()},
+                "reached_at": dict(curriculum.state["reached_at"]), "beta": float(self.model.iobc_beta),
+                "agreement_level3": logged.get(f"iobc/guide_agreement/level_{LEVEL}"),
+                "bc_loss": logged.get("iobc/bc_loss"), "level3_episodes": curriculum.state["episodes"].get(str(LEVEL), 0),
+                "shadow_flank_steps": self.flank, "shadow_stale_labels": self.stale,
+            })  # fmt: skip
+            self.flank = self.stale = 0
+
+    instruments = Instruments()
+    started = time.perf_counter()
+    model.learn(steps, callback=[*callbacks, instruments])  # after the curriculum: its agreement is logged by then
+    record = {"variant": f"iobc_{guide_name}", "guide": GUIDES[guide_name], "seed": seed, "timesteps": steps,
+              "env_id": spec.env_id, "wall_s": round(time.perf_counter() - started, 1), "rows": instruments.rows}  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"iobc_{guide_name}_s{seed}.json").write_text(json.dumps(record, default=str))
+    return record
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -268,8 +354,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     lab = sub.add_parser("labels", help="the online flanking guide's labels under several acting policies")
     lab.add_argument("--episodes", type=int, default=40)
     lab.add_argument("--out", type=Path, default=Path("experiments/out/level3_diagnosis"))
+    run = sub.add_parser("run", help="one instrumented curriculum run (compare's iobc arm) with a chosen level-3 guide")
+    run.add_argument("--guide", choices=list(GUIDES), default="consistent")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--steps", type=int, default=30_000)
+    run.add_argument("--out", type=Path, default=Path("experiments/out/level3_diagnosis/runs"))
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.command == "run":
+        record = instrumented_run(args.guide, args.seed, args.steps, args.out)
+        print(f"{record['variant']} s{args.seed}: {record['wall_s']} s, {len(record['rows'])} rollouts")
+        return 0
     print(curves(args.folders, args.out) if args.command == "curves" else labels(args.episodes, args.out))
     return 0
 
