@@ -52,6 +52,18 @@ def process_sequence(
     return th.flatten(output.transpose(0, 1), start_dim=0, end_dim=1), states
 
 
+def select_rows(obs: Any, rows: th.Tensor) -> Any:
+    """The ``rows`` of an observation batch (a tensor, or a dict of them)."""
+    if isinstance(obs, dict):
+        return {key: value[rows] for key, value in obs.items()}
+    return obs[rows]
+
+
+def pad_rows(values: th.Tensor, rows: th.Tensor, n: int) -> th.Tensor:
+    """``values`` of ``rows`` laid out in ``n`` rows, zeros elsewhere (the inverse of ``x[rows]``; differentiable)."""
+    return values.new_zeros((n, *values.shape[1:])).index_copy(0, rows, values)
+
+
 class IOBCRecurrentPolicy(RecurrentActorCriticPolicy):
     """:class:`~sb3_contrib.common.recurrent.policies.RecurrentActorCriticPolicy` with the IOBC additions.
 
@@ -111,14 +123,23 @@ class IOBCRecurrentPolicy(RecurrentActorCriticPolicy):
         super().set_training_mode(mode)
 
     def _core(
-        self, obs: Any, lstm_states: RNNStates, episode_starts: th.Tensor
+        self, obs: Any, lstm_states: RNNStates, episode_starts: th.Tensor, rows: th.Tensor | None = None
     ) -> tuple[th.Tensor, th.Tensor, LSTMStates, LSTMStates]:
-        """Actor latent, critic latent and both new LSTM states: the parent's forward up to the heads."""
+        """Actor latent, critic latent and both new LSTM states: the parent's forward up to the heads.
+
+        :param rows: the real steps of a padded training minibatch (indices into its ``episode_starts.shape[0]``
+            rows); ``obs`` then holds those rows only (:func:`select_rows`). The features extractor and the MLPs run
+            on them only, the LSTMs on the padded layout (zeros at the padding), and the latents returned are the
+            rows'. Exact: padding only ever follows a sequence's last step, and the LSTM is causal.
+        """
         features = self.extract_features(obs)
         if self.share_features_extractor:
             pi_features = vf_features = cast(th.Tensor, features)
         else:
             pi_features, vf_features = cast(tuple[th.Tensor, th.Tensor], features)
+        if rows is not None:
+            n = episode_starts.shape[0]
+            pi_features, vf_features = pad_rows(pi_features, rows, n), pad_rows(vf_features, rows, n)
         latent_pi, states_pi = process_sequence(pi_features, _pair(lstm_states.pi), episode_starts, self.lstm_actor)
         if self.lstm_critic is not None:
             latent_vf, states_vf = process_sequence(vf_features, _pair(lstm_states.vf), episode_starts, self.lstm_critic)
@@ -127,6 +148,8 @@ class IOBCRecurrentPolicy(RecurrentActorCriticPolicy):
         else:
             assert self.critic is not None
             latent_vf, states_vf = self.critic(vf_features), states_pi
+        if rows is not None:
+            latent_pi, latent_vf = latent_pi[rows], latent_vf[rows]
         return self.mlp_extractor.forward_actor(latent_pi), self.mlp_extractor.forward_critic(latent_vf), states_pi, states_vf
 
     def evaluate_actions_with_guide(
@@ -137,13 +160,47 @@ class IOBCRecurrentPolicy(RecurrentActorCriticPolicy):
         episode_starts: th.Tensor,
         guide_actions: th.Tensor | None = None,
         guide_rows: th.Tensor | None = None,
+        valid: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor | None]:
         """``evaluate_actions`` plus ``log π(guide_actions | s)`` (``None`` when no guide actions are given).
 
-        ``guide_rows`` (the rows the caller will use) is accepted for the policies that can skip the others; a flat
-        action distribution is cheap enough to evaluate everywhere.
+        :param guide_rows: ``(N,)`` bool, the rows whose guide log-probability the caller uses (default: all)
+        :param valid: ``(N,)`` bool, the real steps of a padded minibatch (the buffer's ``mask``): everything but the
+            LSTMs is computed on those rows only, and the padding rows of the results hold 0. Default: every row
         """
-        latent_pi, latent_vf, _, _ = self._core(obs, lstm_states, episode_starts)
+        if valid is None:
+            return self._evaluate_rows(obs, actions, lstm_states, episode_starts, guide_actions, guide_rows, None)
+        rows = valid.nonzero().squeeze(1)
+        compact = self._evaluate_rows(
+            select_rows(obs, rows),
+            actions[rows],
+            lstm_states,
+            episode_starts,
+            None if guide_actions is None else guide_actions[rows],
+            None if guide_rows is None else guide_rows[rows],
+            rows,
+        )
+        n = valid.shape[0]
+        values, log_prob, entropy, guide_log_prob = (None if x is None else pad_rows(x, rows, n) for x in compact)
+        assert values is not None and log_prob is not None
+        return values, log_prob, entropy, guide_log_prob
+
+    def _evaluate_rows(
+        self,
+        obs: Any,
+        actions: th.Tensor,
+        lstm_states: RNNStates,
+        episode_starts: th.Tensor,
+        guide_actions: th.Tensor | None,
+        guide_rows: th.Tensor | None,
+        rows: th.Tensor | None,
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor | None]:
+        """:meth:`evaluate_actions_with_guide` of the given rows (``rows``: see :meth:`_core`; None: all of them).
+
+        ``guide_rows`` is accepted for the policies that can skip the others; a flat action distribution is cheap
+        enough to evaluate everywhere.
+        """
+        latent_pi, latent_vf, _, _ = self._core(obs, lstm_states, episode_starts, rows)
         distribution = self._get_action_dist_from_latent(latent_pi)
         log_prob = distribution.log_prob(actions)
         guide_log_prob = distribution.log_prob(guide_actions) if guide_actions is not None else None

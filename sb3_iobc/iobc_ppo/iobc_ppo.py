@@ -168,7 +168,11 @@ class IOBCRecurrentPPO(IOBCMixin, RecurrentPPO):
         policy: Any = self.policy  # a RecurrentActorCriticPolicy (SB3 types it as the feed-forward base)
         evaluate = getattr(policy, "evaluate_actions_with_guide", None)
         if evaluate is not None:
-            return evaluate(data.observations, actions, data.lstm_states, data.episode_starts, guide_actions, guided)
+            # Only the LSTMs see the padding of the minibatch: the encoder and the heads run on its real steps.
+            valid = data.mask > 1e-8
+            return evaluate(
+                data.observations, actions, data.lstm_states, data.episode_starts, guide_actions, guided, valid=valid
+            )
         values, log_prob, entropy = policy.evaluate_actions(data.observations, actions, data.lstm_states, data.episode_starts)
         guide_log_prob = None
         if guide_actions is not None:
