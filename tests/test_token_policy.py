@@ -383,3 +383,100 @@ def test_autoregressive_policy_trains_on_cuda() -> None:
                              device="cuda", seed=0, policy_kwargs={"lstm_hidden_size": 16, "net_arch": [16]})  # fmt: skip
     model.learn(64)
     assert next(model.policy.parameters()).is_cuda
+
+
+def _reference_sample(dec: TokenDecoder, latent: th.Tensor, obs_mask: th.Tensor | None, spatial: th.Tensor | None,
+                      deterministic: bool):  # fmt: skip
+    """The sampler written plainly: the GRU stepped at every position with ``torch.gru_cell``, the mask applied with
+    ``where``, ``torch.multinomial``, forced positions masked out of the sums; no skipping, no tables."""
+    batch = latent.shape[0]
+    state = th.full((batch,), dec.initial_state, dtype=th.long)
+    last_x = th.zeros(batch, dtype=th.long)
+    h = th.tanh(dec.init(latent))
+    previous = th.full((batch,), dec.vocab_size, dtype=th.long)
+    open_mask = dec._with_open_row(obs_mask)
+    tokens, log_prob, entropy = [], th.zeros(batch), th.zeros(batch)
+    for _ in range(dec.length):
+        h = th.gru_cell(dec.embed(previous), h, dec.gru.weight_ih_l0, dec.gru.weight_hh_l0, dec.gru.bias_ih_l0,
+                        dec.gru.bias_hh_l0)  # fmt: skip
+        allowed = dec._row_mask(open_mask, state)
+        count = allowed.sum(-1)
+        raw = dec.head(h)
+        if spatial is not None and dec.axes is not None:
+            raw = raw + dec._coordinate_logits(h, spatial, state, last_x)
+        logits = th.where(allowed, raw, th.full_like(raw, -1e9))
+        log_p = th.log_softmax(logits, dim=-1)
+        p = log_p.exp()
+        if bool((count == 1).all()):
+            tok = allowed.float().argmax(-1)  # the old sampler drew nothing where every row was forced
+        else:
+            tok = logits.argmax(-1) if deterministic else th.multinomial(p, 1).squeeze(1)
+        forced = count <= 1
+        log_prob = log_prob + th.where(forced, 0.0, log_p.gather(1, tok[:, None]).squeeze(1))
+        entropy = entropy + th.where(forced, 0.0, -th.where(allowed, p * log_p, th.zeros_like(p)).sum(-1))
+        tokens.append(tok)
+        last_x = dec._next_x(state, tok, last_x)
+        state = dec.transitions[state, tok]
+        previous = tok
+    return th.stack(tokens, dim=1), log_prob, entropy
+
+
+@pytest.mark.parametrize("spatial_head", [False, True])
+@pytest.mark.parametrize("deterministic", [False, True])
+@pytest.mark.parametrize("batch", [1, 4, 64])
+def test_sampler_draws_the_reference_samplers_sentences(spatial_head: bool, deterministic: bool, batch: int) -> None:
+    """The fast sampler (input-gate table, skipped and settled steps, the exponential race) draws the same sentences
+    from the same generator state as the plain one, with the same log-probabilities and entropies."""
+    dec = _spatial_decoder(7) if spatial_head else _decoder(7)
+    masks = [LANG.mask_from([0, 1, 2], [0, 1], ["mines"]), LANG.mask_from([1], [0], []), LANG.mask_from([0, 2], [], [])]
+    obs_mask = th.as_tensor(np.stack([masks[i % 3] for i in range(batch)])) > 0
+    latent = th.randn(batch, 8)
+    spatial = th.randn(batch, 4, 32, 32) if spatial_head else None
+    with th.no_grad():
+        for seed in range(5):
+            th.manual_seed(seed)
+            tokens, lp, ent = dec.sample(latent, obs_mask, deterministic, spatial)
+            th.manual_seed(seed)
+            ref_tokens, ref_lp, ref_ent = _reference_sample(dec, latent, obs_mask, spatial, deterministic)
+            assert th.equal(tokens, ref_tokens)
+            assert th.allclose(lp, ref_lp, atol=1e-5) and th.allclose(ent, ref_ent, atol=1e-5)
+            assert all(LANG.is_valid(t, m) for t, m in zip(tokens.numpy(), obs_mask.numpy().astype(np.uint8), strict=True))
+
+
+@pytest.mark.parametrize("policy_name", ["AutoregressiveLstmPolicy", "MultiInputLstmPolicy"])
+def test_padding_rows_are_skipped_exactly(policy_name: str) -> None:
+    """``valid=`` (the buffer's mask): the encoder, the heads and the decoder run on the real steps of a padded
+    minibatch only; values, log-probabilities, entropies, guide log-probabilities and the masked loss's gradients
+    equal those of the computation over every row."""
+    from sb3_iobc.common.extractors import TokenObsExtractor
+
+    kwargs = {"lstm_hidden_size": 16, "net_arch": [16]}
+    if policy_name == "AutoregressiveLstmPolicy":
+        kwargs["decoder_hidden_dim"] = 16
+    else:
+        kwargs["features_extractor_class"] = TokenObsExtractor
+    env = make_vec_env("ReLeGSim-Small-Level3-v0", n_envs=2, seed=0)
+    model = IOBCRecurrentPPO(policy_name, env, iobc_beta=2.0, n_steps=32, batch_size=32, n_epochs=1, seed=0,
+                             policy_kwargs=kwargs)  # fmt: skip
+    model.learn(64)
+    policy = model.policy
+    padded = 0
+    for data in model.rollout_buffer.get(32):
+        valid = data.mask > 1e-8
+        padded += int((~valid).sum())
+        guided = (data.has_guide > 0) & valid
+        args = (data.observations, data.actions, data.lstm_states, data.episode_starts, data.guide_actions, guided)
+        results = []
+        for rows in (None, valid):
+            policy.optimizer.zero_grad()
+            out = policy.evaluate_actions_with_guide(*args, valid=rows)
+            values, log_prob, entropy, guide_lp = (x.flatten()[valid] for x in out)
+            (values.sum() + log_prob.sum() + entropy.sum() + guide_lp[guided[valid]].sum()).backward()
+            grads = [th.zeros_like(p) if p.grad is None else p.grad.clone() for p in policy.parameters()]
+            results.append(([values, log_prob, entropy, guide_lp], grads))
+        (full, full_grads), (compact, compact_grads) = results
+        for a, b in zip(full, compact, strict=True):
+            assert th.allclose(a, b, atol=1e-5)
+        for a, b in zip(full_grads, compact_grads, strict=True):
+            assert th.allclose(a, b, atol=1e-4, rtol=1e-4)
+    assert padded > 0  # the minibatches had padding to skip

@@ -391,52 +391,90 @@ class TokenDecoder(nn.Module):
 
         ``spatial``: :meth:`spatial_features`, or a function that computes them, called only once some sentence
         reaches a coordinate (so a batch that names no cell never runs the spatial convolutions).
+
+        Rollouts call this once per vector step on a few rows, where every tensor operation's fixed cost counts
+        more than its arithmetic; so each step does as few operations as the mathematics allows (docs/benchmarks.md,
+        "sampling"): the GRU's input projection of every token is one table built per call, a state's allowed
+        tokens one row lookup, the categorical draw the exponential race that ``torch.multinomial`` runs (the
+        same draws, without its input checks), and once every sentence has reached a state that repeats its only
+        token for ever (the padding after the end), the rest of the sentence is filled in without stepping.
         """
         batch = latent.shape[0]
         device = latent.device
+        length, vocab = self.length, self.vocab_size
+        open_mask = self._with_open_row(obs_mask)
+        table = self.allowed.expand(batch, -1, -1) if open_mask is None else self.allowed & open_mask[:, self.mask_rows]
+        num_states = table.shape[1]
+        # Per (row, state), flattened: the allowed tokens, whether at most one is allowed, and the first allowed one.
+        allowed_of = table.reshape(batch * num_states, vocab)
+        counts = allowed_of.sum(-1)
+        forced_of, single_of = counts <= 1, counts == 1
+        only = table.to(th.uint8).argmax(-1)  # (B, S)
+        states_ = th.arange(num_states, device=device)
+        only_of = only.reshape(-1)
+        settled_of = single_of & (self.transitions[states_, only] == states_).reshape(-1)  # a self-loop on it
+        base = th.arange(batch, device=device) * num_states
         state = th.full((batch,), self.initial_state, dtype=th.long, device=device)
         last_x = th.zeros(batch, dtype=th.long, device=device)
+        is_x = None if self.axes is None else self.axes == 0
+        is_coordinate = None if self.axes is None else self.axes >= 0
         h = th.tanh(self.init(latent))
         gru: Any = self.gru
-        cell = (gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0, gru.bias_hh_l0)
+        # The GRU cell's input gates of every token id (and begin-of-sentence): one matrix product per call.
+        input_gates = nn.functional.linear(self.embed.weight, gru.weight_ih_l0, gru.bias_ih_l0)
+        hidden_weight, hidden_bias = gru.weight_hh_l0, gru.bias_hh_l0
         # GRU inputs not consumed yet (the previous tokens; first the begin-of-sentence index). Where every sentence
         # of the batch has exactly one allowed token, that token adds 0 to the log-probability and the entropy and
         # needs no logits: the GRU skips the step and catches up over these inputs when logits are next needed.
-        pending = [th.full((batch,), self.vocab_size, dtype=th.long, device=device)]
-        tokens, log_prob, entropy = [], th.zeros(batch, device=device), th.zeros(batch, device=device)
-        # The combined mask of every automaton state for each row, built once: (B, S, V), and its token counts.
-        open_mask = self._with_open_row(obs_mask)
-        table = self.allowed.expand(batch, -1, -1) if open_mask is None else self.allowed & open_mask[:, self.mask_rows]
-        counts = table.sum(-1)
-        rows = th.arange(batch, device=device)
-        for _ in range(self.length):
-            allowed, count = table[rows, state], counts[rows, state]
-            if bool((count == 1).all()):
-                tok = allowed.float().argmax(dim=-1)
+        pending = [th.full((batch,), vocab, dtype=th.long, device=device)]
+        tokens: list[th.Tensor] = []
+        log_prob, entropy = th.zeros(batch, device=device), th.zeros(batch, device=device)
+        for _ in range(length):
+            at = base + state
+            if bool(settled_of[at].all()):  # every sentence repeats one token from here on: nothing left to draw
+                tokens.extend([only_of[at]] * (length - len(tokens)))
+                break
+            if bool(single_of[at].all()):
+                tok = only_of[at]
             else:
-                inputs = self.embed(th.stack(pending, dim=1))
-                for j in range(inputs.shape[1]):  # one GRU cell step per input (the GRU's own weights and math)
-                    h = th.gru_cell(inputs[:, j], h, *cell)
+                for previous in pending:  # one GRU cell step per input (the GRU's own weights and math)
+                    h = _gru_step(input_gates[previous], h, hidden_weight, hidden_bias)
                 pending = []
                 raw = self.head(h)
-                if spatial is not None and self.axes is not None and bool((self.axes[state] >= 0).any()):
+                if spatial is not None and is_coordinate is not None and bool(is_coordinate[state].any()):
                     spatial = spatial() if callable(spatial) else spatial
                     if spatial is not None:
                         raw = raw + self._coordinate_logits(h, spatial, state, last_x)
-                logits = th.where(allowed, raw, th.full_like(allowed, MASKED_LOGIT, dtype=raw.dtype))
+                logits = th.where(allowed_of[at], raw, MASKED_LOGIT)
                 log_p = th.log_softmax(logits, dim=-1)
-                p = log_p.exp()
-                tok = logits.argmax(dim=-1) if deterministic else th.multinomial(p, 1).squeeze(1)
-                forced = count <= 1
-                step_lp = log_p.gather(-1, tok.unsqueeze(-1)).squeeze(-1)
-                step_ent = -th.where(allowed, p * log_p, th.zeros_like(log_p)).sum(-1)
-                log_prob = log_prob + th.where(forced, th.zeros_like(step_lp), step_lp)
-                entropy = entropy + th.where(forced, th.zeros_like(step_ent), step_ent)
+                p = log_p.exp()  # exactly 0 on masked tokens (exp of -1e9), so they add nothing below
+                tok = logits.argmax(dim=-1) if deterministic else _categorical(p)
+                forced = forced_of[at]
+                log_prob = log_prob + th.where(forced, 0.0, log_p.gather(1, tok[:, None]).squeeze(1))
+                entropy = entropy - th.where(forced, 0.0, (p * log_p).sum(-1))
             tokens.append(tok)
             pending.append(tok)
-            last_x = self._next_x(state, tok, last_x)
+            if is_x is not None:
+                last_x = th.where(is_x[state], tok, last_x)
             state = self.transitions[state, tok]
         return th.stack(tokens, dim=1), log_prob, entropy
+
+
+def _gru_step(input_gates: th.Tensor, h: th.Tensor, hidden_weight: th.Tensor, hidden_bias: th.Tensor) -> th.Tensor:
+    """``torch.gru_cell`` from precomputed input gates ``W_ih x + b_ih`` (ATen's order of operations)."""
+    hidden_gates = nn.functional.linear(h, hidden_weight, hidden_bias)
+    i_r, i_z, i_n = input_gates.chunk(3, dim=1)
+    h_r, h_z, h_n = hidden_gates.chunk(3, dim=1)
+    reset = th.sigmoid(i_r + h_r)
+    update = th.sigmoid(i_z + h_z)
+    new = th.tanh(i_n + reset * h_n)
+    return (h - new) * update + new
+
+
+def _categorical(p: th.Tensor) -> th.Tensor:
+    """One draw per row of ``p`` ``(B, V)``: ``argmax p / E`` with ``E ~ Exp(1)``, the race ``torch.multinomial``
+    runs for one sample (the same draws from the same generator), without its per-call input checks."""
+    return (p / th.empty_like(p).exponential_()).argmax(dim=-1)
 
 
 class TokenSentenceDistribution:

@@ -143,23 +143,25 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         dist = TokenSentenceDistribution(decoder, latent_pi, decoder.observation_mask(obs), obs)
         return dist, states
 
-    def evaluate_actions_with_guide(
+    def _evaluate_rows(
         self,
         obs: Any,
         actions: th.Tensor,
         lstm_states: RNNStates,
         episode_starts: th.Tensor,
-        guide_actions: th.Tensor | None = None,
-        guide_rows: th.Tensor | None = None,
+        guide_actions: th.Tensor | None,
+        guide_rows: th.Tensor | None,
+        rows: th.Tensor | None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor | None]:
         """Values, log π(a), entropy and log π(a_guide) from one pass of the encoder, the LSTM core and the decoder.
 
-        :param guide_rows: ``(B,)`` bool, the rows whose guide log-probability the caller uses (default: all). The
-            guide's sentence gets its own teacher-forced decoder pass only on those rows, and only where it differs
-            from the agent's: an identical sentence has the agent's log-probability, gradient included. Rows outside
-            ``guide_rows`` hold 0.
+        ``guide_rows``: ``(B,)`` bool, the rows whose guide log-probability the caller uses (default: all). The
+        guide's sentence is decoded only on those rows, and only where it differs from the agent's (an identical
+        sentence has the agent's log-probability, gradient included), stacked with the agent's sentences in the
+        same teacher-forced pass. Rows outside
+        ``guide_rows`` hold 0. ``rows``: see :meth:`_core` (the padding of a training minibatch is never decoded).
         """
-        latent_pi, latent_vf, _, _ = self._core(obs, lstm_states, episode_starts)
+        latent_pi, latent_vf, _, _ = self._core(obs, lstm_states, episode_starts, rows)
         decoder = self.decoder
         mask = decoder.observation_mask(obs)
         walked = decoder.walk(actions)
@@ -167,29 +169,37 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         shared = differ = guide_walked = None  # the guide's rows whose sentence equals the agent's / differs from it
         if guide_actions is not None:
             guide_actions = guide_actions.to(actions.dtype)
-            rows = th.ones_like(needs_image) if guide_rows is None else guide_rows.bool()
+            wanted = th.ones_like(needs_image) if guide_rows is None else guide_rows.bool()
             same = (guide_actions == actions).all(dim=1)
-            shared, differ = rows & same, rows & ~same
+            shared, differ = wanted & same, wanted & ~same
             guide_walked = decoder.walk(guide_actions)
             needs_image = needs_image | (differ & decoder.coordinate_rows(guide_walked[0]))
         # Features of the rows that need them only, read through an index (no zero-filled full-batch tensor).
         compact = decoder.compact_spatial_features(obs, needs_image)
         spatial, spatial_index = (None, None) if compact is None else compact
-        log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial, walked, spatial_index)
-        if guide_actions is None or guide_walked is None or shared is None or differ is None:
-            return self.value_net(latent_vf), log_prob, entropy, None
-        guide_log_prob = th.where(shared, log_prob, th.zeros_like(log_prob))
-        index = differ.nonzero().squeeze(1)
-        if index.numel():
-            own = decoder.log_prob(
-                latent_pi[index],
-                None if mask is None else mask[index],
-                guide_actions[index],
-                spatial,  # read in place through the index: no copy of the guided rows' feature maps
-                (guide_walked[0][index], guide_walked[1][index]),
-                None if spatial_index is None else spatial_index[index],
-            )
-            guide_log_prob = guide_log_prob.index_put((index,), own)
+        index = None if differ is None else differ.nonzero().squeeze(1)
+        if guide_actions is None or guide_walked is None or shared is None or index is None or not index.numel():
+            log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial, walked, spatial_index)
+            guide_log_prob = None if shared is None else th.where(shared, log_prob, th.zeros_like(log_prob))
+            return self.value_net(latent_vf), log_prob, entropy, guide_log_prob
+        # One teacher-forced pass over the agent's sentences AND the differing guide sentences, stacked: one GRU call,
+        # one head, one softmax (the guide rows' entropies are computed and left unread). Their spatial features are
+        # read in place through the index: no copy of the guided rows' feature maps.
+        n = actions.shape[0]
+
+        def both(agent: th.Tensor, guide: th.Tensor) -> th.Tensor:
+            return th.cat([agent, guide[index]])
+
+        log_prob_both, entropy_both = decoder.evaluate(
+            both(latent_pi, latent_pi),
+            None if mask is None else both(mask, mask),
+            both(actions, guide_actions),
+            spatial,
+            (both(walked[0], guide_walked[0]), both(walked[1], guide_walked[1])),
+            None if spatial_index is None else both(spatial_index, spatial_index),
+        )
+        log_prob, entropy = log_prob_both[:n], entropy_both[:n]
+        guide_log_prob = th.where(shared, log_prob, th.zeros_like(log_prob)).index_put((index,), log_prob_both[n:])
         return self.value_net(latent_vf), log_prob, entropy, guide_log_prob
 
 
