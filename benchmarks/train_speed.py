@@ -21,7 +21,12 @@ Rows (each an A/B pair measured alternately, best of ``--repeats``; ``--rows`` p
   head (``MultiInputLstmPolicy`` + ``TokenObsExtractor``), both ``IOBCRecurrentPPO`` at β = 2, CPU config, 4 envs;
 * ``stock_vs_default``: stock ``RecurrentPPO("MultiInputLstmPolicy")`` with ``TokenObsExtractor`` (flat head) vs
   ``IOBCRecurrentPPO("AutoregressiveLstmPolicy")``, β = 2, same env, envs and hyperparameters;
-* ``scaling``: the autoregressive policy at 4, 16 and 64 envs (n_steps 64, 16, 4: the same 256-step rollout).
+* ``scaling``: the autoregressive policy at 4, 16 and 64 envs (n_steps 64, 16, 4: the same 256-step rollout);
+* ``decoder_hidden``: the autoregressive policy with the decoder's GRU at 128 units (the class default) vs 64 (the
+  CPU config's), β = 2.
+
+The autoregressive policy is the CPU config's (``zoo_configs/iobc_ppo_lstm.yml``, ``ReLeGSim-Small-v0``:
+``policy_kwargs`` as shipped) in every row.
 
 The last three rows also report ``cpu_*`` rates (process CPU time instead of wall time: steadier on a shared
 machine) and, per side, where the time goes: in ``collect_rollouts`` the policy's forward vs the env's step, in
@@ -40,7 +45,7 @@ import torch as th
 
 SMALL_MLP: dict[str, Any] = {"lstm_hidden_size": 64, "net_arch": [64]}
 ROWS = ("mlp_lstm", "relegsim_multiinput", "iobc_overhead", "iobc_train_overhead", "token_head", "spatial_head",
-        "decoder_share", "buffer_bytes", "ar_vs_flat", "stock_vs_default", "scaling")  # fmt: skip
+        "decoder_share", "buffer_bytes", "ar_vs_flat", "stock_vs_default", "scaling", "decoder_hidden")  # fmt: skip
 
 
 def _steps_per_second(make: Any, steps: int) -> float:
@@ -142,6 +147,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         scaled = {**small, "n_steps": 256 // n_envs}
         vec = lambda n=n_envs: make_vec_env("ReLeGSim-Small-Level3-v0", n_envs=n, seed=0)  # noqa: E731
         out[f"scaling_{n_envs}_envs"] = _profiled(_autoregressive(vec, scaled, 2.0), max(args.steps, 4 * 256), args.repeats)
+    if "decoder_hidden" in args.rows:
+        out["decoder_hidden"] = _profiled_pair(
+            _autoregressive(level3, small, 2.0, decoder_hidden_dim=128), _autoregressive(level3, small, 2.0),
+            args.steps, args.repeats,
+        )  # fmt: skip
     print(json.dumps(out, indent=1, default=lambda x: round(x, 3) if isinstance(x, float) else str(x)))
     return out
 
@@ -205,11 +215,18 @@ def _timed_run(make: Any, steps: int) -> dict[str, Any]:
             **{k: round(v, 3) for k, v in sorted(spent.items())}}  # fmt: skip
 
 
-def _autoregressive(level3: Any, small: dict[str, Any], beta: float, spatial_head: bool = True) -> Any:
+def shipped_policy_kwargs() -> dict[str, Any]:
+    """The CPU config's ``policy_kwargs`` (``iobc_ppo_lstm.yml``, ``ReLeGSim-Small-v0``), as a user gets them."""
+    from sb3_iobc.app.zoo import default_config_file, load_config
+
+    return dict(load_config(default_config_file("iobc_ppo_lstm"), "ReLeGSim-Small-v0", "iobc_ppo_lstm")["policy_kwargs"])
+
+
+def _autoregressive(level3: Any, small: dict[str, Any], beta: float, spatial_head: bool = True, **policy: Any) -> Any:
     """A factory of IOBC models with ``AutoregressiveLstmPolicy`` on level 3 (the CPU configuration)."""
     from sb3_iobc import IOBCRecurrentPPO
 
-    policy_kwargs = {**SMALL_MLP, "spatial_head": spatial_head}
+    policy_kwargs = {**shipped_policy_kwargs(), "spatial_head": spatial_head, **policy}
     return lambda: IOBCRecurrentPPO("AutoregressiveLstmPolicy", level3(), iobc_beta=beta, policy_kwargs=policy_kwargs, **small)
 
 
