@@ -52,6 +52,10 @@ REPEATING_GUIDES = {
     2: "rule_agents:RepeatingMoveToPositionAgent",
     3: "rule_agents:RepeatingFlankingAttackAgent",
 }
+CONSISTENT_GUIDES = {3: "rule_agents:ConsistentFlankingAttackAgent"}
+"""Level 3's guide re-issuing its flank order while a unit is off course (docs/results_parts/level3_diagnosis.md, §3);
+levels 1-2 keep the level table's guides."""
+ADAPTIVE_SCHEDULE = (("schedule", "adaptive"), ("guide_win_rates", GUIDE_WIN_RATES_SMALL))
 EXTRA = (
     Variant("iobc_repeating", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", REPEATING_GUIDES),),
             paper="IOBC as above, with guides that re-issue their orders every step (not in the paper)"),
@@ -60,9 +64,16 @@ EXTRA = (
     Variant("beta_half", "iobc_ppo_lstm", beta=0.5, decay_fraction=0.5,
             paper="IOBC with beta = 0.5 decayed over half the budget (not in the paper)"),
     Variant("adaptive_beta", "iobc_ppo_lstm", decay_fraction=0.5,
-            beta_schedule=(("schedule", "adaptive"), ("guide_win_rates", GUIDE_WIN_RATES_SMALL)),
+            beta_schedule=ADAPTIVE_SCHEDULE,
             paper="IOBC as iobc, but beta's linear decay runs only while the agent wins the guided levels at >= 90 % of "
                   "their guides' win rates (performance matching, not in the paper)"),
+    Variant("iobc_consistent", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", CONSISTENT_GUIDES),),
+            paper="IOBC as iobc, with level 3's flanking guide re-issuing its flank order while a unit is off its "
+                  "flank course (ConsistentFlankingAttackAgent, not in the paper)"),
+    Variant("adaptive_consistent", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", CONSISTENT_GUIDES),),
+            beta_schedule=ADAPTIVE_SCHEDULE,
+            paper="IOBC as adaptive_beta, with level 3's consistent flanking guide as in iobc_consistent (not in the "
+                  "paper)"),
 )  # fmt: skip
 VARIANTS: dict[str, Variant] = {v.name: v for v in MAIN + ABLATIONS + EXTRA}
 """Every arm by name: what ``--variants`` accepts."""
