@@ -81,3 +81,83 @@ def test_random_policy_win_rate_falls_with_level() -> None:
     blocks = [np.mean([rates[k] for k in block]) for block in ((1, 2, 3), (4, 5, 6, 7, 8), (9, 10, 11, 12))]
     assert blocks[0] > 0 and blocks[0] >= blocks[1] >= blocks[2], rates
     assert blocks[2] <= 0.05, rates
+
+
+def _play_alone(agent_cls: type, seed: int) -> tuple[list[str], bool]:
+    """One level-3 episode (32x32) acted by the guide itself: its sentences and whether it won."""
+    from relegsim_env.env import ReLeGSimEnv
+
+    env = ReLeGSimEnv(level=3, map_size=32, guided_levels=())
+    env.reset(seed=seed)
+    assert env.sim is not None
+    agent = agent_cls(env.language)
+    agent.reset(env.sim)
+    sentences, done, info = [], False, {}
+    while not done:
+        action = agent.act(env.sim)
+        sentences.append(env.language.to_text(action))
+        _, _, term, trunc, info = env.step(action)
+        done = term or trunc
+    return sentences, bool(info.get("is_success"))
+
+
+@pytest.mark.parametrize("seed", [0, 5, 6, 9])  # two wins, two losses (one to the step limit)
+def test_consistent_flanking_guide_acting_alone_plays_the_originals_episodes(seed: int) -> None:
+    from rule_agents import ConsistentFlankingAttackAgent, FlankingAttackAgent
+
+    original, consistent = _play_alone(FlankingAttackAgent, seed), _play_alone(ConsistentFlankingAttackAgent, seed)
+    assert consistent == original  # the same sentence at every step, so the same episode and outcome
+    first = original[0][0]
+    assert "move left" in first and "move right" in first  # the flank order, at the first step
+
+
+def test_an_ignored_consistent_guide_speaks_the_flank_order_again() -> None:
+    from relegsim_env.env import ReLeGSimEnv
+    from rule_agents import ConsistentFlankingAttackAgent, FlankingAttackAgent
+
+    env = ReLeGSimEnv(level=3, map_size=32, guided_levels=())
+    env.reset(seed=7)
+    assert env.sim is not None
+    original, consistent = FlankingAttackAgent(env.language), ConsistentFlankingAttackAgent(env.language)
+    original.reset(env.sim)
+    consistent.reset(env.sim)
+    empty = env.language.encode([])
+    for step in range(3):  # an actor that always says nothing: no unit ever takes its flank course
+        said, said_again = env.language.to_text(original.act(env.sim)), env.language.to_text(consistent.act(env.sim))
+        assert "move left" in said_again and "move right" in said_again, (step, said_again)
+        assert said == ("" if step else said_again), (step, said)  # the original spoke once, at the first step
+        env.step(empty)
+    assert not original.attacking and not consistent.attacking  # still the flank phase
+
+
+def test_consistent_flanking_guide_by_name_through_the_env() -> None:
+    from gymnasium.utils.env_checker import check_env as gym_check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    from relegsim_env.env import ReLeGSimEnv
+    from rule_agents import ConsistentFlankingAttackAgent
+
+    env = ReLeGSimEnv(level=3, map_size=32, guides={3: "rule_agents:ConsistentFlankingAttackAgent"})
+    _, info = env.reset(seed=7)
+    assert isinstance(env._guide, ConsistentFlankingAttackAgent)
+    empty = env.language.encode([])
+    for _ in range(2):  # the agent ignores its guide; the guide's label names the flank again
+        assert "move left" in env.language.to_text(info["guide_action"])
+        _, _, _, _, info = env.step(empty)
+    gym_check_env(env, skip_render_check=True)
+    sb3_check_env(env, warn=False)
+
+
+def test_the_consistent_compare_arms_are_iobc_and_adaptive_beta_with_the_consistent_level_3_guide() -> None:
+    from dataclasses import replace
+
+    from relegsim_env.env import load_guide
+    from relegsim_env.language import Language
+    from rule_agents import ConsistentFlankingAttackAgent
+    from sb3_iobc.app.compare.variants import VARIANTS
+
+    for arm, like in (("iobc_consistent", "iobc"), ("adaptive_consistent", "adaptive_beta")):
+        guides = dict(VARIANTS[arm].env_kwargs)["guides"]
+        assert set(guides) == {3}  # levels 1-2 keep their guides
+        assert isinstance(load_guide(guides[3], Language(32, 16)), ConsistentFlankingAttackAgent)
+        assert replace(VARIANTS[arm], name=like, paper="", env_kwargs=()) == replace(VARIANTS[like], paper="")
