@@ -22,8 +22,8 @@ Rows (each an A/B pair measured alternately, best of ``--repeats``; ``--rows`` p
 * ``stock_vs_default``: stock ``RecurrentPPO("MultiInputLstmPolicy")`` with ``TokenObsExtractor`` (flat head) vs
   ``IOBCRecurrentPPO("AutoregressiveLstmPolicy")``, β = 2, same env, envs and hyperparameters;
 * ``scaling``: the autoregressive policy at 4, 16 and 64 envs (n_steps 64, 16, 4: the same 256-step rollout);
-* ``decoder_hidden``: the autoregressive policy with the decoder's GRU at 128 units (the class default) vs 64 (the
-  CPU config's), β = 2.
+* ``decoder_hidden``: the autoregressive policy with the decoder's GRU at 128 units (the default and the CPU
+  config's) vs 64, β = 2 (64 units train faster but clone the guide slower: docs/benchmarks.md).
 
 The autoregressive policy is the CPU config's (``zoo_configs/iobc_ppo_lstm.yml``, ``ReLeGSim-Small-v0``:
 ``policy_kwargs`` as shipped) in every row.
@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         out[f"scaling_{n_envs}_envs"] = _profiled(_autoregressive(vec, scaled, 2.0), max(args.steps, 4 * 256), args.repeats)
     if "decoder_hidden" in args.rows:
         out["decoder_hidden"] = _profiled_pair(
-            _autoregressive(level3, small, 2.0, decoder_hidden_dim=128), _autoregressive(level3, small, 2.0),
+            _autoregressive(level3, small, 2.0), _autoregressive(level3, small, 2.0, decoder_hidden_dim=64),
             args.steps, args.repeats,
         )  # fmt: skip
     print(json.dumps(out, indent=1, default=lambda x: round(x, 3) if isinstance(x, float) else str(x)))

@@ -16,7 +16,6 @@ cpu: &cpu
   policy_kwargs:
     lstm_hidden_size: 64
     net_arch: [64]
-    decoder_hidden_dim: 64  # the decoder's GRU at the core's size: half the training time of 128 (docs/benchmarks.md)
   env_kwargs:
     guided_levels: []
   callback:
