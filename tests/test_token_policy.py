@@ -480,3 +480,33 @@ def test_padding_rows_are_skipped_exactly(policy_name: str) -> None:
         for a, b in zip(full_grads, compact_grads, strict=True):
             assert th.allclose(a, b, atol=1e-4, rtol=1e-4)
     assert padded > 0  # the minibatches had padding to skip
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(0, 16), min_size=1, max_size=200), st.integers(0, 64))
+def test_length_groups_cover_each_sentence_once_at_its_length(lengths: list[int], step_cost: int) -> None:
+    """The teacher-forced GRU's groups: every sentence with a free position in exactly one group whose steps reach
+    its length, none of the others; and no grouping is cheaper (brute force over the cut points)."""
+    from itertools import combinations
+
+    from sb3_iobc.common.tokens import _length_groups
+
+    tensor = th.tensor(lengths)
+    groups = _length_groups(tensor, step_cost)
+    seen = th.cat([rows for rows, _ in groups]) if groups else th.zeros(0, dtype=th.long)
+    assert sorted(seen.tolist()) == [i for i, n in enumerate(lengths) if n > 0]
+    for rows, steps in groups:
+        assert int(tensor[rows].max()) == steps
+
+    def cost(cuts: tuple[int, ...], present: list[int]) -> int:
+        total, low = 0, 0
+        for high in (*cuts, present[-1]):
+            n = sum(low < x <= high for x in lengths)
+            total += (n + step_cost) * high if n else 0
+            low = high
+        return total
+
+    present = sorted({n for n in lengths if n > 0})
+    if present:
+        best = min(cost(c, present) for k in range(len(present)) for c in combinations(present[:-1], k))
+        assert sum((len(rows) + step_cost) * steps for rows, steps in groups) == best

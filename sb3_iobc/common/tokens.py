@@ -346,20 +346,30 @@ class TokenDecoder(nn.Module):
         forced = allowed.sum(-1) <= 1
         # A position where the automaton and the masks allow one token, and the sentence holds it, adds exactly 0 to
         # the log-probability and the entropy: only the other ("free") positions are computed, and the GRU runs only up
-        # to the last free position of the batch. Most of the L positions are padding.
+        # to a sentence's last free position. Most of the L positions are padding.
         free = ~(forced & token_ok)
         position = th.arange(1, self.length + 1, device=tokens.device)
-        lengths = th.where(free, position, th.zeros_like(position)).amax(dim=1).clamp(min=1)
-        steps = int(lengths.max())
+        lengths = th.where(free, position, th.zeros_like(position)).amax(dim=1)  # 0: nothing free in the sentence
+        steps = max(int(lengths.max()), 1)
         bos = th.full((batch, 1), self.vocab_size, dtype=th.long, device=tokens.device)
         inputs = self.embed(th.cat([bos, tokens[:, : steps - 1]], dim=1))
         h0 = th.tanh(self.init(latent)).unsqueeze(0)
-        # One dense GRU call up to the longest sentence's last free position: the GRU is causal, so each sentence's
-        # outputs up to its own last free position are those of a packed sequence, and the fused (oneDNN / cuDNN)
-        # kernel beats the packed one's per-step autograd nodes (-25 % forward + backward at 192 x 14 on one core).
-        out = self.gru(inputs, h0)[0]
-        rows, cols = free.nonzero(as_tuple=True)  # the free positions, flattened
-        hidden = out[rows, cols]
+        # Dense GRU calls over groups of sentences of similar length (the GRU is causal: a sentence's outputs up to
+        # its last free position are those of a packed sequence). One dense call is faster than a packed sequence's
+        # per-step autograd nodes, but it runs every sentence to the longest one's length; half the sentences need
+        # at most 7 of the 16 steps, so a few groups do a third to a half of the work (docs/benchmarks.md).
+        rows_of, cols_of, hidden_of = [], [], []
+        for group, group_steps in _length_groups(lengths):
+            out = self.gru(inputs[group, :group_steps], h0[:, group])[0]
+            r, c = free[group, :group_steps].nonzero(as_tuple=True)
+            rows_of.append(group[r])
+            cols_of.append(c)
+            hidden_of.append(out[r, c])
+        if rows_of:
+            rows, cols, hidden = th.cat(rows_of), th.cat(cols_of), th.cat(hidden_of)
+        else:  # nothing free anywhere: every log-probability and entropy is 0 (but keep the graph's inputs)
+            rows, cols = free.nonzero(as_tuple=True)
+            hidden = h0[0, :0]
         raw = self.head(hidden)
         if spatial is not None and self.axes is not None:
             at = (self.axes[state_seq[rows, cols]] >= 0).nonzero().squeeze(1)  # free positions naming a coordinate
@@ -458,6 +468,38 @@ class TokenDecoder(nn.Module):
                 last_x = th.where(is_x[state], tok, last_x)
             state = self.transitions[state, tok]
         return th.stack(tokens, dim=1), log_prob, entropy
+
+
+GROUP_STEP_COST = 16  # the fixed cost of one more GRU step in a group, in rows' worth of GRU work (measured on CPU)
+
+
+def _length_groups(lengths: th.Tensor, step_cost: int = GROUP_STEP_COST) -> list[tuple[th.Tensor, int]]:
+    """Rows grouped by length for the teacher-forced GRU: ``[(rows, steps), ...]``, rows of length 0 left out.
+
+    The grouping minimizes ``sum(len(rows) * steps + step_cost * steps)`` over the groups (a dynamic programme over
+    the at most L distinct lengths): each group costs its rows' GRU work up to its longest row, plus a fixed cost per
+    step of one more call.
+    """
+    counts = th.bincount(lengths, minlength=1).tolist()
+    present = [n for n in range(1, len(counts)) if counts[n]]
+    if not present:
+        return []
+    below = [0] * (len(present) + 1)  # rows of the first k present lengths
+    for k, n in enumerate(present):
+        below[k + 1] = below[k] + counts[n]
+    best = [0.0] + [float("inf")] * len(present)  # best[k]: cost of grouping the first k present lengths
+    cut = [0] * (len(present) + 1)
+    for k in range(1, len(present) + 1):
+        steps = present[k - 1]
+        for j in range(k):
+            cost = best[j] + (below[k] - below[j] + step_cost) * steps
+            if cost < best[k]:
+                best[k], cut[k] = cost, j
+    bounds, k = [], len(present)
+    while k:
+        bounds.append((present[cut[k] - 1] if cut[k] else 0, present[k - 1]))
+        k = cut[k]
+    return [(((lengths > low) & (lengths <= high)).nonzero().squeeze(1), high) for low, high in reversed(bounds)]
 
 
 def _gru_step(input_gates: th.Tensor, h: th.Tensor, hidden_weight: th.Tensor, hidden_bias: th.Tensor) -> th.Tensor:
