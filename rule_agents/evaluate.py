@@ -17,7 +17,7 @@ from relegsim_env.core.levels import NUM_LEVELS, get_level
 from relegsim_env.env import ReLeGSimEnv
 from relegsim_env.language import Language
 from rule_agents.base import RuleAgent
-from rule_agents.flanking import FlankingAttackAgent
+from rule_agents.flanking import ConsistentFlankingAttackAgent, FlankingAttackAgent
 from rule_agents.move_to_position import MoveToCenterAgent, MoveToPositionAgent
 from rule_agents.random_agent import RandomValidAgent
 from rule_agents.repeating import RepeatingFlankingAttackAgent, RepeatingMoveToCenterAgent, RepeatingMoveToPositionAgent
@@ -26,6 +26,7 @@ AGENTS: dict[str, Callable[[Language, int], RuleAgent]] = {
     "move": lambda lang, seed: MoveToPositionAgent(lang),
     "move-centre": lambda lang, seed: MoveToCenterAgent(lang),
     "flank": lambda lang, seed: FlankingAttackAgent(lang),
+    "flank-consistent": lambda lang, seed: ConsistentFlankingAttackAgent(lang),
     "random": lambda lang, seed: RandomValidAgent(lang, seed=seed),
     "move-repeat": lambda lang, seed: RepeatingMoveToPositionAgent(lang),
     "flank-repeat": lambda lang, seed: RepeatingFlankingAttackAgent(lang),

@@ -530,6 +530,17 @@ def test_relegsim_table_uses_rule_agents_and_leaves_other_levels_unguided() -> N
             ReLeGSimGuideTable(gym.make("ReLeGSim-Small-Level1-v0"), {1: bad})
 
 
+def test_every_rule_guide_name_of_a_table_builds_its_agent() -> None:
+    from relegsim_env.language import Language
+    from rule_agents import ConsistentFlankingAttackAgent
+    from rule_agents.evaluate import AGENTS
+    from sb3_iobc.app.zoo_guides import RULE_GUIDES
+
+    lang = Language(map_size=32, sentence_length=16)
+    built = {name: AGENTS[short](lang, 0) for name, short in RULE_GUIDES.items()}
+    assert isinstance(built["consistent_flanking"], ConsistentFlankingAttackAgent)
+
+
 def test_relegsim_table_with_a_saved_expert(tmp_path) -> None:
     import relegsim_env  # noqa: F401
     from sb3_iobc.app.zoo_guides import ReLeGSimGuideTable

@@ -65,6 +65,7 @@ RULE_GUIDES: dict[str, str] = {
     "move_to_position": "move",
     "move_to_center": "move-centre",
     "flanking": "flank",
+    "consistent_flanking": "flank-consistent",
     "random": "random",
     "repeating_move_to_position": "move-repeat",
     "repeating_flanking": "flank-repeat",
