@@ -58,6 +58,11 @@ $PY -m sb3_iobc.app.compare --timesteps 30000 --seeds 0 1 2 --workers 2 --varian
   --checkpoint-every 5000 --out experiments/out/adaptive_beta
 # Issue #22 §3: RL experts on levels 4-5 and the rule guides routed into one agent by a guide table.
 $PY experiments/distill.py --expert-steps 40000 --distill-steps 20000 --seeds 0 1 2 3 --episodes 100 --out experiments/out/distill
+# ... and twice the distillation budget, the same experts (copied: mkdir -p experiments/out/distill_40k/eval &&
+# cp -r experiments/out/distill/experts experiments/out/distill_40k/ &&
+# cp experiments/out/distill/eval/{expert,rule}_* experiments/out/distill_40k/eval/)
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --seeds 0 1 2 3 --episodes 100 --workers 1 \
+  --out experiments/out/distill_40k
 # Issue #22 §4: level 3 from 60 recorded flanking-guide episodes, against the online guide and no guide.
 $PY experiments/demonstrations.py --episodes 60 --steps 10000 --seeds 0 1 2 --workers 2 --out experiments/out/demonstrations
 # Issue #24 §1: the autoencoder-pretrained spatial encoder: none / frozen / fine-tuned, 3 seeds on level 2.
