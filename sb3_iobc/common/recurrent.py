@@ -5,7 +5,8 @@
   FIRST step of a sequence; zeroing that sequence's initial state and running one fused LSTM call is then exact.
   Sequences with a start anywhere else (e.g. hand-made batches) still take the parent's loop.
 * ``evaluate_actions_with_guide``: values, log π(a), entropy AND log π(a_guide) from ONE forward pass, so the IOBC
-  term costs one extra ``log_prob`` on the same distribution, not a second LSTM pass.
+  term costs one extra ``log_prob`` on the same distribution, not a second LSTM pass; with ``valid=`` (the
+  minibatch's mask) the encoder and the heads skip the padding that only the LSTMs need.
 * ``_get_constructor_parameters`` keeps the LSTM arguments, so ``policy.save()`` / ``Policy.load()`` round-trips
   (``RecurrentActorCriticPolicy`` forgets them).
 * ``encoder_weights`` / ``freeze_encoder``: start the spatial encoders from an autoencoder-pretrained file
