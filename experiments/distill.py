@@ -132,8 +132,11 @@ def distill(
     out: str,
     greedy_experts: bool = False,
     deadline: float | None = None,
+    level3_guide: str = RULE_GUIDES[3],
 ) -> str:
     """The distilled agent of one seed, guided by the table; writes ``distilled/seed{seed}.zip`` and its JSON.
+
+    ``level3_guide``: the rule guide of level 3 in the table (e.g. ``consistent_flanking``).
 
     ``deadline`` (Unix seconds): stop there if the budget is not spent yet (the JSON records the steps made)."""
     _threads()
@@ -146,7 +149,8 @@ def distill(
     from sb3_iobc.common.guides import GuideStatsCallback
 
     zip_path = Path(out) / "distilled" / f"seed{seed}.zip"
-    table: dict[int, str] = {**RULE_GUIDES, **{lv: str(Path(out) / "experts" / f"level{lv}.zip") for lv in EXPERT_LEVELS}}
+    experts = {lv: str(Path(out) / "experts" / f"level{lv}.zip") for lv in EXPERT_LEVELS}
+    table: dict[int, str] = {**RULE_GUIDES, 3: level3_guide, **experts}
     hp = zoo_hyperparameters()
     probs = list(level_probs) + [0.0] * (12 - len(level_probs))
     env = make_vec_env(
@@ -273,7 +277,7 @@ def eval_job(kind: str, name: str, levels: list[int], episodes: int, out: str, a
 
 
 # ---------------------------------------------------------------------------------------------- summary
-def summary(out: Path, seeds: list[int], deterministic: bool = False) -> str:
+def summary(out: Path, seeds: list[int], deterministic: bool = False, rule_guides: dict[int, str] | None = None) -> str:
     """The per-level table (markdown): each level's expert, each distilled seed, and their ratio.
 
     The reference of levels 1-3 is the rule guide; of levels 4-5 the RL expert in the mode it guided in
@@ -291,7 +295,7 @@ def summary(out: Path, seeds: list[int], deterministic: bool = False) -> str:
         return " / ".join("-" if np.isnan(x) else f"{x:.2f}" for x in (rate(rs, level, True), rate(rs, level, False)))
 
     reference: dict[int, tuple[str, str, float]] = {}
-    for level, name in RULE_GUIDES.items():
+    for level, name in (rule_guides or RULE_GUIDES).items():
         r = rate(rows("rule", f"level{level}"), level, True)
         reference[level] = (f"rule agent `{name}`", f"{r:.2f}", r)
     for level in EXPERT_LEVELS:
@@ -357,6 +361,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="UTC time at which the distillation stops even if its budget is not spent")  # fmt: skip
     parser.add_argument("--greedy-experts", action="store_true",
                         help="the RL experts guide with their most likely sentence (default: sampled sentences)")  # fmt: skip
+    parser.add_argument("--level3-guide", default=RULE_GUIDES[3],
+                        help="the rule guide of level 3 (a guide-table name, e.g. consistent_flanking)")  # fmt: skip
     parser.add_argument("--stop-after", choices=("experts", "expert-eval", "distill", "eval"), default=None)
     parser.add_argument("--out", default="experiments/out/distill")
     args = parser.parse_args(argv)
@@ -368,16 +374,18 @@ def main(argv: list[str] | None = None) -> int:
         deadline = time.mktime((now.tm_year, now.tm_mon, now.tm_mday, hh, mm, 0, 0, 0, 0)) - time.timezone
     if args.distill_steps >= args.expert_steps * len(EXPERT_LEVELS):
         parser.error("--distill-steps must be smaller than the experts' budget together (the point of the experiment)")
+    rule_guides = {**RULE_GUIDES, 3: args.level3_guide}
     phases: list[tuple[str, list[tuple[Callable[..., str], tuple[Any, ...]]]]] = [
         ("experts", [(train_expert, (lv, args.expert_steps, args.expert_seed, args.out)) for lv in EXPERT_LEVELS
                      if not (out / "experts" / f"level{lv}.zip").exists()]),
         ("expert-eval", [(eval_job, ("expert", f"level{lv}", [lv], args.episodes, args.out, "", args.sampled))
                          for lv in EXPERT_LEVELS
                          if not (out / "eval" / f"expert_level{lv}.json").exists()]
-                        + [(eval_job, ("rule", f"level{lv}", [lv], args.episodes, args.out, RULE_GUIDES[lv], False))
-                           for lv in RULE_GUIDES
+                        + [(eval_job, ("rule", f"level{lv}", [lv], args.episodes, args.out, rule_guides[lv], False))
+                           for lv in rule_guides
                            if not (out / "eval" / f"rule_level{lv}.json").exists()]),
-        ("distill", [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline))
+        ("distill", [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
+                                args.level3_guide))
                      for s in args.seeds
                      if not (out / "distilled" / f"seed{s}.zip").exists()]),
         ("eval", [(eval_job, ("distilled", f"seed{s}", [1, 2, 3, 4, 5], args.episodes, args.out, "", True))
@@ -390,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"phase {name}: {len(jobs)} job(s) in {time.perf_counter() - started:.0f} s", flush=True)
         if args.stop_after == name:
             return 0
-    table = summary(out, args.seeds, deterministic=args.greedy_experts)
+    table = summary(out, args.seeds, deterministic=args.greedy_experts, rule_guides=rule_guides)
     (out / "summary.md").write_text(table + "\n")
     print(table)
     return 0
