@@ -68,3 +68,11 @@ $PY experiments/demonstrations.py --episodes 60 --steps 10000 --seeds 0 1 2 --wo
 # Issue #24 §1: the autoencoder-pretrained spatial encoder: none / frozen / fine-tuned, 3 seeds on level 2.
 $PY experiments/encoder_pretraining.py --steps 4608 --jobs 2 --pretrain-samples 20000 --pretrain-epochs 4 --pretrain-threads 2
 $PY experiments/encoder_pretraining.py --summary --plot docs/img/encoder_learning_curve.png
+
+# Issue #19: learning unchanged by the faster token policy (levels 1-2 at the same steps), and the rejected
+# 64-unit decoder GRU against 128 units at the same code.
+$PY -m sb3_iobc.app.compare --timesteps 10000 --seeds 0 1 2 --workers 1 --variants iobc --out experiments/out/speed_19_final
+$PY -m sb3_iobc.app.compare --timesteps 40000 --seeds 0 1 2 --workers 1 --variants iobc \
+  --policy-kwargs '{"decoder_hidden_dim": 64}' --out experiments/out/decoder64_19
+$PY -m sb3_iobc.app.compare --timesteps 10000 --seeds 0 1 2 --workers 1 --variants iobc \
+  --policy-kwargs '{"decoder_hidden_dim": 128}' --out experiments/out/spatial_head_19_h128
