@@ -396,18 +396,20 @@ class TokenDecoder(nn.Module):
         obs_mask: th.Tensor | None,
         deterministic: bool = False,
         spatial: th.Tensor | Callable[[], th.Tensor | None] | None = None,
-    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        with_entropy: bool = True,
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
         """Sentences ``(B, L)`` with their log-probabilities and entropies, token by token under the masks.
 
         ``spatial``: :meth:`spatial_features`, or a function that computes them, called only once some sentence
         reaches a coordinate (so a batch that names no cell never runs the spatial convolutions).
+        ``with_entropy=False`` skips the entropy (returned as None): a rollout does not read it.
 
         Rollouts call this once per vector step on a few rows, where every tensor operation's fixed cost counts
         more than its arithmetic; so each step does as few operations as the mathematics allows (docs/benchmarks.md,
-        "sampling"): the GRU's input projection of every token is one table built per call, a state's allowed
-        tokens one row lookup, the categorical draw the exponential race that ``torch.multinomial`` runs (the
-        same draws, without its input checks), and once every sentence has reached a state that repeats its only
-        token for ever (the padding after the end), the rest of the sentence is filled in without stepping.
+        "sampling"): the GRU's input projection of every token is one table built per call, a (row, state)'s
+        allowed tokens and kind one lookup each, the categorical draw the exponential race that ``torch.multinomial``
+        runs (the same draws, without its input checks), and once every sentence has reached a state that repeats
+        its only token for ever (the padding after the end), the rest of the sentence is filled in without stepping.
         """
         batch = latent.shape[0]
         device = latent.device
@@ -415,14 +417,16 @@ class TokenDecoder(nn.Module):
         open_mask = self._with_open_row(obs_mask)
         table = self.allowed.expand(batch, -1, -1) if open_mask is None else self.allowed & open_mask[:, self.mask_rows]
         num_states = table.shape[1]
-        # Per (row, state), flattened: the allowed tokens, whether at most one is allowed, and the first allowed one.
+        # Per (row, state), flattened: the allowed tokens, the first allowed one, and a kind: 0 several tokens allowed
+        # (or none), 1 exactly one, 2 exactly one that leads back to the same state (settled: it repeats for ever).
         allowed_of = table.reshape(batch * num_states, vocab)
         counts = allowed_of.sum(-1)
-        forced_of, single_of = counts <= 1, counts == 1
         only = table.to(th.uint8).argmax(-1)  # (B, S)
         states_ = th.arange(num_states, device=device)
         only_of = only.reshape(-1)
-        settled_of = single_of & (self.transitions[states_, only] == states_).reshape(-1)  # a self-loop on it
+        loops = (self.transitions[states_, only] == states_).reshape(-1)
+        kind_of = (counts == 1).to(th.uint8) * (1 + loops.to(th.uint8))
+        forced_of = counts <= 1
         base = th.arange(batch, device=device) * num_states
         state = th.full((batch,), self.initial_state, dtype=th.long, device=device)
         last_x = th.zeros(batch, dtype=th.long, device=device)
@@ -438,13 +442,15 @@ class TokenDecoder(nn.Module):
         # needs no logits: the GRU skips the step and catches up over these inputs when logits are next needed.
         pending = [th.full((batch,), vocab, dtype=th.long, device=device)]
         tokens: list[th.Tensor] = []
-        log_prob, entropy = th.zeros(batch, device=device), th.zeros(batch, device=device)
+        log_prob = th.zeros(batch, device=device)
+        entropy = th.zeros(batch, device=device) if with_entropy else None
         for _ in range(length):
             at = base + state
-            if bool(settled_of[at].all()):  # every sentence repeats one token from here on: nothing left to draw
+            kind = int(kind_of[at].min())
+            if kind == 2:  # every sentence repeats one token from here on: nothing left to draw
                 tokens.extend([only_of[at]] * (length - len(tokens)))
                 break
-            if bool(single_of[at].all()):
+            if kind == 1:  # one allowed token in every sentence: no logits, no draw
                 tok = only_of[at]
             else:
                 for previous in pending:  # one GRU cell step per input (the GRU's own weights and math)
@@ -460,14 +466,31 @@ class TokenDecoder(nn.Module):
                 p = log_p.exp()  # exactly 0 on masked tokens (exp of -1e9), so they add nothing below
                 tok = logits.argmax(dim=-1) if deterministic else _categorical(p)
                 forced = forced_of[at]
-                log_prob = log_prob + th.where(forced, 0.0, log_p.gather(1, tok[:, None]).squeeze(1))
-                entropy = entropy - th.where(forced, 0.0, (p * log_p).sum(-1))
+                log_prob = log_prob + th.where(forced, 0.0, log_p.gather(1, tok[:, None])[:, 0])
+                if entropy is not None:
+                    entropy = entropy - th.where(forced, 0.0, th.linalg.vecdot(p, log_p))
             tokens.append(tok)
             pending.append(tok)
             if is_x is not None:
                 last_x = th.where(is_x[state], tok, last_x)
             state = self.transitions[state, tok]
         return th.stack(tokens, dim=1), log_prob, entropy
+
+
+def _gru_step(input_gates: th.Tensor, h: th.Tensor, hidden_weight: th.Tensor, hidden_bias: th.Tensor) -> th.Tensor:
+    """``torch.gru_cell`` from precomputed input gates ``W_ih x + b_ih``, in as few operations as its formula
+    allows: ``r, z = σ(i_rz + h_rz)``, ``n = tanh(i_n + r * h_n)``, ``h' = n + z (h - n)``."""
+    hidden_gates = th.addmm(hidden_bias, h, hidden_weight.t())
+    size = h.shape[1]
+    reset_update = th.sigmoid(input_gates[:, : 2 * size] + hidden_gates[:, : 2 * size])
+    new = th.tanh(th.addcmul(input_gates[:, 2 * size :], reset_update[:, :size], hidden_gates[:, 2 * size :]))
+    return th.lerp(new, h, reset_update[:, size:])
+
+
+def _categorical(p: th.Tensor) -> th.Tensor:
+    """One draw per row of ``p`` ``(B, V)``: ``argmax p / E`` with ``E ~ Exp(1)``, the race ``torch.multinomial``
+    runs for one sample (the same draws from the same generator), without its per-call input checks."""
+    return (p / th.empty_like(p).exponential_()).argmax(dim=-1)
 
 
 GROUP_STEP_COST = 16  # the fixed cost of one more GRU step in a group, in rows' worth of GRU work (measured on CPU)
@@ -500,23 +523,6 @@ def _length_groups(lengths: th.Tensor, step_cost: int = GROUP_STEP_COST) -> list
         bounds.append((present[cut[k] - 1] if cut[k] else 0, present[k - 1]))
         k = cut[k]
     return [(((lengths > low) & (lengths <= high)).nonzero().squeeze(1), high) for low, high in reversed(bounds)]
-
-
-def _gru_step(input_gates: th.Tensor, h: th.Tensor, hidden_weight: th.Tensor, hidden_bias: th.Tensor) -> th.Tensor:
-    """``torch.gru_cell`` from precomputed input gates ``W_ih x + b_ih`` (ATen's order of operations)."""
-    hidden_gates = nn.functional.linear(h, hidden_weight, hidden_bias)
-    i_r, i_z, i_n = input_gates.chunk(3, dim=1)
-    h_r, h_z, h_n = hidden_gates.chunk(3, dim=1)
-    reset = th.sigmoid(i_r + h_r)
-    update = th.sigmoid(i_z + h_z)
-    new = th.tanh(i_n + reset * h_n)
-    return (h - new) * update + new
-
-
-def _categorical(p: th.Tensor) -> th.Tensor:
-    """One draw per row of ``p`` ``(B, V)``: ``argmax p / E`` with ``E ~ Exp(1)``, the race ``torch.multinomial``
-    runs for one sample (the same draws from the same generator), without its per-call input checks."""
-    return (p / th.empty_like(p).exponential_()).argmax(dim=-1)
 
 
 class TokenSentenceDistribution:

@@ -129,7 +129,7 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         latent_pi, latent_vf, states_pi, states_vf = self._core(obs, lstm_states, episode_starts)
         decoder = self.decoder
         actions, log_prob, _ = decoder.sample(
-            latent_pi, decoder.observation_mask(obs), deterministic, partial(decoder.spatial_features, obs)
+            latent_pi, decoder.observation_mask(obs), deterministic, partial(decoder.spatial_features, obs), False
         )
         return actions, self.value_net(latent_vf), log_prob, RNNStates(states_pi, states_vf)
 
