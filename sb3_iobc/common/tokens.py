@@ -444,6 +444,7 @@ class TokenDecoder(nn.Module):
         tokens: list[th.Tensor] = []
         log_prob = th.zeros(batch, device=device)
         entropy = th.zeros(batch, device=device) if with_entropy else None
+        zero, masked = log_prob.new_zeros(()), log_prob.new_full((), MASKED_LOGIT)  # made once, not per step
         for _ in range(length):
             at = base + state
             kind = int(kind_of[at].min())
@@ -461,14 +462,14 @@ class TokenDecoder(nn.Module):
                     spatial = spatial() if callable(spatial) else spatial
                     if spatial is not None:
                         raw = raw + self._coordinate_logits(h, spatial, state, last_x)
-                logits = th.where(allowed_of[at], raw, MASKED_LOGIT)
+                logits = th.where(allowed_of[at], raw, masked)
                 log_p = th.log_softmax(logits, dim=-1)
                 p = log_p.exp()  # exactly 0 on masked tokens (exp of -1e9), so they add nothing below
                 tok = logits.argmax(dim=-1) if deterministic else _categorical(p)
                 forced = forced_of[at]
-                log_prob = log_prob + th.where(forced, 0.0, log_p.gather(1, tok[:, None])[:, 0])
+                log_prob = log_prob + th.where(forced, zero, log_p.gather(1, tok[:, None])[:, 0])
                 if entropy is not None:
-                    entropy = entropy - th.where(forced, 0.0, th.linalg.vecdot(p, log_p))
+                    entropy = entropy - th.where(forced, zero, th.linalg.vecdot(p, log_p))
             tokens.append(tok)
             pending.append(tok)
             if is_x is not None:
