@@ -180,10 +180,21 @@ def run_path(out: Path, task: str, arm: str, seed: int) -> Path:
     return out / "runs" / f"{task}_{arm}_s{seed}.json"
 
 
+def check_budget(path: Path, steps: int) -> None:
+    """:raise ValueError: when the run recorded in ``path`` had another budget than ``steps``."""
+    recorded = json.loads(path.read_text()).get("steps")
+    if recorded != steps:
+        raise ValueError(f"{path} is a run of {recorded} steps, not {steps}: give another --out")
+
+
 def run_and_save(out: Path, task: str, arm: str, seed: int, **kwargs: Any) -> dict[str, Any] | None:
-    """:func:`run_one` and its JSON; ``None`` (and no run) when the file exists already."""
+    """:func:`run_one` and its JSON; ``None`` (and no run) when the file exists already.
+
+    :raise ValueError: when the existing file is a run of another budget (a folder holds one budget per task)
+    """
     path = run_path(out, task, arm, seed)
     if path.exists():
+        check_budget(path, kwargs["steps"])
         return None
     record = run_one(task, arm, seed, **kwargs)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -356,7 +367,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     guide_file.write_text(json.dumps(guide, indent=1))
     if not args.summary_only:
         # Seed by seed, both arms of a task together: a run cut short leaves whole comparisons behind it.
-        todo = [(t, a, s) for s in args.seeds for t in args.tasks for a in args.arms if not run_path(out, t, a, s).exists()]
+        runs = [(t, a, s) for s in args.seeds for t in args.tasks for a in args.arms]
+        for t, a, s in runs:
+            if run_path(out, t, a, s).exists():
+                check_budget(run_path(out, t, a, s), budgets[t])  # one budget per task in a folder
+        todo = [(t, a, s) for t, a, s in runs if not run_path(out, t, a, s).exists()]
         print(f"{len(todo)} runs to do: {todo}", flush=True)
         for task, arm, seed in todo:
             eval_every = max(1, budgets[task] // args.evals)

@@ -37,6 +37,11 @@ def test_runs_record_checkpoints_and_resume(tmp_path: Path, capsys: pytest.Captu
     assert babyai.main(argv) == 0  # everything exists: nothing is rerun
     assert "0 runs to do" in capsys.readouterr().out
     assert {arm: path.stat().st_mtime_ns for arm, path in paths.items()} == written
+    with pytest.raises(ValueError, match="not 4096"):  # another budget into the same folder would mix two budgets
+        babyai.run_and_save(tmp_path, "GoToRedBallGrey", "iobc", 0, steps=4096, eval_every=1024, eval_episodes=2,
+                            decay_fraction=0.5)  # fmt: skip
+    with pytest.raises(ValueError, match="not 4096"):
+        babyai.main([*argv[:5], "4096", *argv[6:]])
     summary = (tmp_path / "summary.md").read_text()
     assert "| GoToRedBallGrey | iobc | 1 | 2,048 |" in summary and "| GoToRedBallGrey | baseline | 1 | 2,048 |" in summary
     assert (tmp_path / "success_GoToRedBallGrey.png").exists()
