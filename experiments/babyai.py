@@ -261,8 +261,9 @@ def summarize(out: Path, mode: str = "sampled") -> str:
             med, lo, hi = bootstrap_median(final)
             amed, alo, ahi = bootstrap_median(final_argmax)
             finite = np.array(reach)
-            rmed = float(np.median(finite))  # inf sorts last: a median of inf means half or more never reached it
-            rmed_lo, rmed_hi = (bootstrap_median(reach)[1:]) if len(reach) > 1 else (rmed, rmed)
+            # "Never" stands in as a step past any budget, so medians and percentiles sort it last without inf - inf.
+            never = 10.0 * mine[0]["num_timesteps"] + 1.0
+            rmed, rmed_lo, rmed_hi = (v if v < never else float("inf") for v in bootstrap_median(np.minimum(finite, never)))
             lines.append(
                 f"| {task} | {arm} | {len(mine)} | {mine[0]['num_timesteps']:,} | {med:.2f} [{lo:.2f}, {hi:.2f}] | "
                 f"{amed:.2f} [{alo:.2f}, {ahi:.2f}] | {_fmt_steps(rmed)} [{_fmt_steps(rmed_lo)}, {_fmt_steps(rmed_hi)}] | "
