@@ -345,6 +345,41 @@ def instrumented_run(guide_name: str, seed: int, steps: int, out: Path) -> dict[
     return record
 
 
+def plot_run(run_path: Path, reference_path: Path, out: Path) -> None:
+    """An instrumented run against a recorded compare run of the same seed: level 3's win rate and β (top), the
+    run's level-3 agreement with its guide and the shadow original guide's stale-label share per rollout (bottom)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run, reference = json.loads(run_path.read_text()), json.loads(reference_path.read_text())
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True)
+    for r, color, label in (
+        (run, "tab:orange", run["variant"]),
+        (reference, "tab:blue", f"{reference['variant']} (recorded)"),
+    ):
+        l3 = [(x["steps"], x["win_rates"][str(LEVEL)]) for x in r["rows"] if str(LEVEL) in x["win_rates"]]
+        top.plot([a for a, _ in l3], [b for _, b in l3], color=color, label=f"{label} s{r['seed']}: level 3 windowed win rate")
+    top.plot([x["steps"] for x in run["rows"]], [x["beta"] / 2 for x in run["rows"]], color="grey", ls="--", label="β / 2")
+    top.axhline(0.52, color="black", lw=0.8, ls=":", label="the guide's own 0.52")
+    top.set_ylim(0, 1)
+    top.legend(fontsize=7)
+    rows = [x for x in run["rows"] if x["agreement_level3"] is not None]
+    bottom.plot([x["steps"] for x in rows], [x["agreement_level3"] for x in rows], color="tab:orange",
+                label="agreement with its guide on level 3 (per step)")  # fmt: skip
+    stale = [(x["steps"], x["shadow_stale_labels"] / x["shadow_flank_steps"]) for x in run["rows"] if x["shadow_flank_steps"]]
+    bottom.plot([a for a, _ in stale], [b for _, b in stale], color="tab:red", lw=0.8,
+                label="original guide (shadow): flank-phase labels 'say nothing' while off course")  # fmt: skip
+    bottom.set_ylim(0, 1)
+    bottom.set_xlabel("env steps")
+    bottom.legend(fontsize=7)
+    fig.suptitle(f"{run['env_id']}, seed {run['seed']}: the consistent flanking guide against the original", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -359,7 +394,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--steps", type=int, default=30_000)
     run.add_argument("--out", type=Path, default=Path("experiments/out/level3_diagnosis/runs"))
+    pr = sub.add_parser("plot-run", help="an instrumented run against a recorded compare run of the same seed")
+    pr.add_argument("run_json", type=Path)
+    pr.add_argument("reference_json", type=Path)
+    pr.add_argument("--out", type=Path, default=Path("experiments/out/level3_diagnosis/runs/run_vs_reference.png"))
     args = parser.parse_args(argv)
+    if args.command == "plot-run":
+        plot_run(args.run_json, args.reference_json, args.out)
+        return 0
     args.out.mkdir(parents=True, exist_ok=True)
     if args.command == "run":
         record = instrumented_run(args.guide, args.seed, args.steps, args.out)
