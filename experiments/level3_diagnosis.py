@@ -404,6 +404,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     args.out.mkdir(parents=True, exist_ok=True)
     if args.command == "run":
+        done = args.out / f"iobc_{args.guide}_s{args.seed}.json"
+        if done.exists():  # resumable: a finished run is kept
+            print(f"{done}: done already")
+            return 0
         record = instrumented_run(args.guide, args.seed, args.steps, args.out)
         print(f"{record['variant']} s{args.seed}: {record['wall_s']} s, {len(record['rows'])} rollouts")
         return 0
