@@ -76,3 +76,23 @@ $PY -m sb3_iobc.app.compare --timesteps 40000 --seeds 0 1 2 --workers 1 --varian
   --policy-kwargs '{"decoder_hidden_dim": 64}' --out experiments/out/decoder64_19
 $PY -m sb3_iobc.app.compare --timesteps 10000 --seeds 0 1 2 --workers 1 --variants iobc \
   --policy-kwargs '{"decoder_hidden_dim": 128}' --out experiments/out/spatial_head_19_h128
+
+# Issue #21 §1: the level-3 diagnosis: recorded curriculum runs re-read (no training), the flanking guide's online
+# labels under four actors (13 s), and one instrumented curriculum run with the state-consistent guide (seed 0, ~5 min).
+$PY experiments/level3_diagnosis.py curves experiments/out/spatial_head experiments/out/spatial_head_baseline80k \
+  experiments/out/spatial_head_6d35bb7 experiments/out/spatial_head_6d35bb7_baseline80k \
+  experiments/out/spatial_head_c21a827 experiments/out/spatial_head_c21a827_baseline80k \
+  experiments/out/adaptive_beta --out experiments/out/level3_diagnosis
+$PY experiments/level3_diagnosis.py labels --episodes 40 --out experiments/out/level3_diagnosis
+$PY experiments/level3_diagnosis.py run --guide consistent --seed 0 --steps 30000 --out experiments/out/level3_diagnosis/runs
+$PY experiments/level3_diagnosis.py plot-run experiments/out/level3_diagnosis/runs/iobc_consistent_s0.json \
+  experiments/out/adaptive_beta/iobc_s0.json --out experiments/out/level3_diagnosis/runs/consistent_vs_original_s0.png
+
+
+# Issue #21 §3: IOBC vs beta = 0 on two BabyAI tasks with the BabyAI bot as guide, 5 seeds (about 32 min on one core).
+$PY experiments/babyai.py --tasks GoToRedBallGrey KeyCorridorS3R1 --steps 30720 61440 --seeds 0 1 2 3 4 \
+  --out experiments/out/babyai
+# Issue #21 §1, the fix's 5-seed test (not run yet: 25 runs of 6-8 min on one core).
+$PY -m sb3_iobc.app.compare --timesteps 40000 --seeds 0 1 2 3 4 --workers 2 \
+  --variants iobc iobc_consistent adaptive_beta adaptive_consistent baseline --checkpoint-every 5000 \
+  --out experiments/out/level3_fix

@@ -383,9 +383,8 @@ class GuideStatsCallback(BaseCallback):
     """Records every :class:`GuideWrapper`'s :meth:`~GuideWrapper.guide_stats`, summed over the envs, as ``guide/<name>``.
 
     At each rollout's end, so the values are written with the update's; envs without a GuideWrapper are skipped.
-    The counts are totals since the envs were made (TensorBoard shows their growth).
-
-    :param verbose: SB3's verbosity
+    The counts are totals since the envs were made (TensorBoard shows their growth). Constructed like any SB3
+    callback (``verbose``).
     """
 
     def _on_step(self) -> bool:
