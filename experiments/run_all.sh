@@ -63,6 +63,9 @@ $PY experiments/distill.py --expert-steps 40000 --distill-steps 20000 --seeds 0 
 # cp experiments/out/distill/eval/{expert,rule}_* experiments/out/distill_40k/eval/)
 $PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --seeds 0 1 2 3 --episodes 100 --workers 1 \
   --out experiments/out/distill_40k
+# ... and with the consistent flanking guide on level 3 (the same copies into experiments/out/distill_consistent)
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 20000 --seeds 0 1 2 3 --episodes 100 --workers 1 \
+  --level3-guide consistent_flanking --out experiments/out/distill_consistent
 # Issue #22 §4: level 3 from 60 recorded flanking-guide episodes, against the online guide and no guide.
 $PY experiments/demonstrations.py --episodes 60 --steps 10000 --seeds 0 1 2 --workers 2 --out experiments/out/demonstrations
 # Issue #24 §1: the autoencoder-pretrained spatial encoder: none / frozen / fine-tuned, 3 seeds on level 2.
