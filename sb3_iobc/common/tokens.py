@@ -406,7 +406,7 @@ class TokenDecoder(nn.Module):
 
         Rollouts call this once per vector step on a few rows, where every tensor operation's fixed cost counts
         more than its arithmetic; so each step does as few operations as the mathematics allows (docs/benchmarks.md,
-        "sampling"): the GRU's input projection of every token is one table built per call, a (row, state)'s
+        "The second round"): the GRU's input projection of every token is one table built per call, a (row, state)'s
         allowed tokens and kind one lookup each, the categorical draw the exponential race that ``torch.multinomial``
         runs (the same draws, without its input checks), and once every sentence has reached a state that repeats
         its only token for ever (the padding after the end), the rest of the sentence is filled in without stepping.
