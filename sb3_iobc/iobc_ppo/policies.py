@@ -158,8 +158,8 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         ``guide_rows``: ``(B,)`` bool, the rows whose guide log-probability the caller uses (default: all). The
         guide's sentence is decoded only on those rows, and only where it differs from the agent's (an identical
         sentence has the agent's log-probability, gradient included), stacked with the agent's sentences in the
-        same teacher-forced pass. Rows outside
-        ``guide_rows`` hold 0. ``rows``: see :meth:`_core` (the padding of a training minibatch is never decoded).
+        same teacher-forced pass. Rows outside ``guide_rows`` hold 0. ``rows``: see :meth:`_core` (the padding of a
+        training minibatch is never decoded).
         """
         latent_pi, latent_vf, _, _ = self._core(obs, lstm_states, episode_starts, rows)
         decoder = self.decoder
