@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from collections import Counter
 from collections.abc import Sequence
@@ -33,45 +32,18 @@ from typing import Any
 
 import numpy as np
 
-from relegsim_env.core.sim import MOVE, Simulation
-from rule_agents.flanking import IN_POSITION, FlankingAttackAgent
+from rule_agents import FlankingAttackAgent
+from rule_agents.flanking import off_course
 
 LEVEL = 3
 MAP_SIZE = 32  # ReLeGSim-Small
 NUM_LEVELS = 6
 
 
-def off_course(unit: Any, point: tuple[int, int]) -> bool:
-    """Neither within ``IN_POSITION`` of its flank point nor under a move order to (within ``IN_POSITION`` of) it."""
-    if math.dist((unit.x, unit.y), point) <= IN_POSITION:
-        return False
-    return not (unit.order == MOVE and math.dist(unit.order_args, point) <= IN_POSITION)
-
-
-class ConsistentFlankingAttackAgent(FlankingAttackAgent):
-    """The flanking guide with its flank order re-issued while a unit is off its flank course (the proposed fix).
-
-    :class:`~rule_agents.flanking.FlankingAttackAgent` speaks ``move left|right`` once per unit, when it assigns the
-    unit's flank point, and then says nothing until the attack, whatever the unit does: under IOBC, where the agent's
-    own sentence is executed, an agent that did not flank is labelled "say nothing" for up to ``FLANK_TIMEOUT`` steps.
-    Here, before each flank-phase answer, a unit whose order is not a move to within ``IN_POSITION`` of its flank
-    point loses that point, so the parent assigns it anew (from the unit's cell now, as the simulation computes the
-    point of a ``move left|right`` given now) and speaks the order again. When the guide's own orders are executed
-    its units are always on course, so it plays exactly the parent's episodes.
-    """
-
-    def commands(self, sim: Simulation) -> list[Any]:
-        if getattr(self, "attacking", True) is False and self.flank_points:
-            for u in sim.alive_own():
-                if u.index in self.flank_points and off_course(u, self.flank_points[u.index]):
-                    del self.flank_points[u.index]
-        return super().commands(sim)
-
-
 GUIDES = {
     "original": "rule_agents.flanking:FlankingAttackAgent",
-    "consistent": "level3_diagnosis:ConsistentFlankingAttackAgent",
-}  # the second: experiments/ is on sys.path (this script runs from there)
+    "consistent": "rule_agents:ConsistentFlankingAttackAgent",
+}
 
 
 # ---------------------------------------------------------------------------------------------------- curves
@@ -246,7 +218,7 @@ def labels(episodes: int, out: Path) -> str:
         f"The flanking guide online on {episodes} level-3 episodes (32x32, reset seeds 10 000 +), per acting policy "
         "('guide:p': the guide's sentence executed with probability p, else the empty sentence); 'original' is "
         "`rule_agents.flanking.FlankingAttackAgent` (the env's level-3 guide), 'consistent' the same with its flank "
-        "order re-issued while a unit is off course (`ConsistentFlankingAttackAgent` in this script).",
+        "order re-issued while a unit is off course (`rule_agents.ConsistentFlankingAttackAgent`).",
         "",
         "| guide | acting policy | win rate | steps | empty labels | flank orders spoken per episode (share at the first "
         "step) | flank-phase steps "

@@ -120,7 +120,7 @@ class ConsistentFlankingAttackAgent(FlankingAttackAgent):
     nothing until the attack, whatever the unit does. Under IOBC the agent's own sentence is executed, so an agent
     that did not flank at that step is labelled "say nothing" for the rest of the flank phase (up to
     ``FLANK_TIMEOUT`` steps) in exactly the states where the guide itself would be flanking: 92-98 % of the
-    flank-phase labels off the guide's path (docs/results_parts/level3_diagnosis.md, §2). Here, before each
+    flank-phase labels off the guide's path (docs/results.md, the level-3 diagnosis, §2). Here, before each
     flank-phase answer, a unit that is :func:`off_course` (neither within ``IN_POSITION`` of its flank point nor
     under a move order towards it) loses its point, so the guide assigns it again from the unit's cell now (as the
     simulation computes the point of a ``move left|right`` given now) and speaks the order again.

@@ -53,7 +53,7 @@ REPEATING_GUIDES = {
     3: "rule_agents:RepeatingFlankingAttackAgent",
 }
 CONSISTENT_GUIDES = {3: "rule_agents:ConsistentFlankingAttackAgent"}
-"""Level 3's guide re-issuing its flank order while a unit is off course (docs/results_parts/level3_diagnosis.md, §3);
+"""Level 3's guide re-issuing its flank order while a unit is off course (docs/results.md, the level-3 diagnosis, §3);
 levels 1-2 keep the level table's guides."""
 ADAPTIVE_SCHEDULE = (("schedule", "adaptive"), ("guide_win_rates", GUIDE_WIN_RATES_SMALL))
 EXTRA = (
