@@ -166,37 +166,42 @@ class AutoregressiveLstmPolicy(IOBCRecurrentPolicy):
         mask = decoder.observation_mask(obs)
         walked = decoder.walk(actions)
         needs_image = decoder.coordinate_rows(walked[0])  # the spatial head's convolutions only where a cell is named
-        shared = differ = guide_walked = None  # the guide's rows whose sentence equals the agent's / differs from it
+        shared = None  # the guide's rows whose sentence equals the agent's
+        differing = None  # those whose sentence differs: their index, sentences and walk
         if guide_actions is not None:
             guide_actions = guide_actions.to(actions.dtype)
             wanted = th.ones_like(needs_image) if guide_rows is None else guide_rows.bool()
             same = (guide_actions == actions).all(dim=1)
-            shared, differ = wanted & same, wanted & ~same
-            guide_walked = decoder.walk(guide_actions)
-            needs_image = needs_image | (differ & decoder.coordinate_rows(guide_walked[0]))
+            shared = wanted & same
+            index = (wanted & ~same).nonzero().squeeze(1)
+            if index.numel():
+                sentences = guide_actions[index]
+                guide_walked = decoder.walk(sentences)
+                needs_image = needs_image.index_put((index,), needs_image[index] | decoder.coordinate_rows(guide_walked[0]))
+                differing = (index, sentences, guide_walked)
         # Features of the rows that need them only, read through an index (no zero-filled full-batch tensor).
         compact = decoder.compact_spatial_features(obs, needs_image)
         spatial, spatial_index = (None, None) if compact is None else compact
-        index = None if differ is None else differ.nonzero().squeeze(1)
-        if guide_actions is None or guide_walked is None or shared is None or index is None or not index.numel():
+        if shared is None or differing is None:
             log_prob, entropy = decoder.evaluate(latent_pi, mask, actions, spatial, walked, spatial_index)
             guide_log_prob = None if shared is None else th.where(shared, log_prob, th.zeros_like(log_prob))
             return self.value_net(latent_vf), log_prob, entropy, guide_log_prob
         # One teacher-forced pass over the agent's sentences AND the differing guide sentences, stacked: one GRU call,
         # one head, one softmax (the guide rows' entropies are computed and left unread). Their spatial features are
         # read in place through the index: no copy of the guided rows' feature maps.
+        index, sentences, (guide_states, guide_columns) = differing
         n = actions.shape[0]
 
-        def both(agent: th.Tensor, guide: th.Tensor) -> th.Tensor:
-            return th.cat([agent, guide[index]])
+        def and_again(agent: th.Tensor) -> th.Tensor:  # the agent's rows, then those of the differing guide rows
+            return th.cat([agent, agent[index]])
 
         log_prob_both, entropy_both = decoder.evaluate(
-            both(latent_pi, latent_pi),
-            None if mask is None else both(mask, mask),
-            both(actions, guide_actions),
+            and_again(latent_pi),
+            None if mask is None else and_again(mask),
+            th.cat([actions, sentences]),
             spatial,
-            (both(walked[0], guide_walked[0]), both(walked[1], guide_walked[1])),
-            None if spatial_index is None else both(spatial_index, spatial_index),
+            (th.cat([walked[0], guide_states]), th.cat([walked[1], guide_columns])),
+            None if spatial_index is None else and_again(spatial_index),
         )
         log_prob, entropy = log_prob_both[:n], entropy_both[:n]
         guide_log_prob = th.where(shared, log_prob, th.zeros_like(log_prob)).index_put((index,), log_prob_both[n:])
