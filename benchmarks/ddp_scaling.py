@@ -40,8 +40,12 @@ PPO: dict[str, Any] = {
 DIST_VARIABLES = ("RANK", "LOCAL_RANK", "WORLD_SIZE", "LOCAL_WORLD_SIZE", "MASTER_ADDR", "MASTER_PORT")
 
 
-def _worker(rank: int, world: int, port: int, threads: int, n_envs: int, steps: int, out: str) -> None:
-    """One process of a measurement: ``world`` ranks (1: a plain process) of ``n_envs`` envs and ``threads`` threads."""
+def _worker(rank: int, world: int, port: int, threads: int, n_envs: int, steps: int, out: str, barrier: Any = None) -> None:
+    """One process of a measurement: ``world`` ranks (1: a plain process) of ``n_envs`` envs and ``threads`` threads.
+
+    ``barrier`` (a multiprocessing barrier) is given to plain processes run side by side: they start the clock
+    together, as the ranks do at their torch.distributed barrier, and each writes its own result.
+    """
     for name in DIST_VARIABLES:
         os.environ.pop(name, None)
     if world > 1:
@@ -60,12 +64,14 @@ def _worker(rank: int, world: int, port: int, threads: int, n_envs: int, steps: 
     model = IOBCRecurrentPPO("AutoregressiveLstmPolicy", env, seed=seed, **PPO)
     model.learn(model.n_steps * n_envs * world)  # warm-up: one rollout and one update on every rank
     distributed.gather_objects(None)  # barrier: every rank starts the clock together
+    if barrier is not None:
+        barrier.wait()
     start, t = model.num_timesteps, time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
     distributed.gather_objects(None)  # barrier: the slowest rank's end
     elapsed = time.perf_counter() - t
-    if rank == 0:
-        Path(out).write_text(json.dumps({"env_steps": model.num_timesteps - start, "seconds": elapsed}))
+    if rank == 0 or barrier is not None:
+        Path(f"{out}.{rank}").write_text(json.dumps({"env_steps": model.num_timesteps - start, "seconds": elapsed}))
     env.close()
 
 
@@ -83,8 +89,25 @@ def measure(world: int, threads: int, n_envs: int, steps: int) -> float:
         out = str(Path(folder) / "result.json")
         args = (world, _free_port(), threads, n_envs, steps, out)
         mp.start_processes(_worker, args=args, nprocs=world, start_method="spawn")
-        result = json.loads(Path(out).read_text())
+        result = json.loads(Path(f"{out}.0").read_text())
     return float(result["env_steps"] / result["seconds"])
+
+
+def measure_independent(processes: int, n_envs: int, steps: int) -> float:
+    """Env steps per second, summed, of ``processes`` plain 1-thread processes of ``n_envs`` envs side by side.
+
+    Nothing is shared between them: this is the ceiling of data-parallel training on this machine, what the ranks
+    would reach if their synchronization cost nothing.
+    """
+    import torch.multiprocessing as mp
+
+    barrier = mp.get_context("spawn").Barrier(processes)
+    with tempfile.TemporaryDirectory() as folder:
+        out = str(Path(folder) / "result.json")
+        args = (1, 0, 1, n_envs, steps, out, barrier)
+        mp.start_processes(_worker, args=args, nprocs=processes, start_method="spawn")
+        results = [json.loads(Path(f"{out}.{i}").read_text()) for i in range(processes)]
+    return float(sum(r["env_steps"] / r["seconds"] for r in results))
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -94,13 +117,20 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--envs", type=int, default=4, help="envs in total (split over the ranks)")
     parser.add_argument("--ranks", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2, help="torch threads of the one process")
+    parser.add_argument(
+        "--independent",
+        action="store_true",
+        help="also measure --ranks plain 1-thread processes side by side, sharing nothing (the ceiling)",
+    )
     args = parser.parse_args(argv)
     if args.envs % args.ranks:
         parser.error(f"--envs {args.envs} must split evenly over --ranks {args.ranks}")
-    single_rates, ddp_rates = [], []
+    single_rates, ddp_rates, free_rates = [], [], []
     for _ in range(args.repeats):
         single_rates.append(measure(1, args.threads, args.envs, args.steps))
         ddp_rates.append(measure(args.ranks, 1, args.envs // args.ranks, args.steps))
+        if args.independent:
+            free_rates.append(measure_independent(args.ranks, args.envs // args.ranks, args.steps))
     single, ddp = max(single_rates), max(ddp_rates)
     out = {
         "env": ENV_ID,
@@ -111,6 +141,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "ratio": ddp / single,
         "cpu_count": os.cpu_count(),
     }  # fmt: skip
+    if free_rates:
+        free = max(free_rates)
+        out["independent"] = {"processes": args.ranks, "threads_each": 1, "envs_each": args.envs // args.ranks,
+                              "env_steps_per_s": free, "all": free_rates}  # fmt: skip
+        out["ceiling_ratio"] = free / single
+        out["ddp_of_ceiling"] = ddp / free
     print(json.dumps(out, indent=1, default=lambda x: round(x, 3) if isinstance(x, float) else str(x)))
     return out
 
