@@ -9,11 +9,11 @@
    process each, in parallel;
 2. the "experts" of every level, evaluated on the same seeded episodes (``--episodes`` per level): the rule guides
    of levels 1-3 and the two RL experts, greedy (``deterministic``, as a guide acts; ``--sampled``: sampled too);
-3. the distilled agent: ``IOBCRecurrentPPO`` (β = 2, decayed linearly to 0 over its budget) on ``ReLeGSim-Small-v0``
-   playing levels 1-5 (``--level-probs``), guided through :class:`sb3_iobc.app.zoo_guides.ReLeGSimGuideTable` by
-   ``{1: move_to_position, 2: move_to_position, 3: flanking, 4: level4.zip, 5: level5.zip}`` (the expert zips read
-   by the safe loader; they guide with sampled sentences, ``--greedy-experts``: their most likely ones); one run
-   per seed, in parallel;
+3. the distilled agent: ``IOBCRecurrentPPO`` (β = 2, decayed linearly to ``--final-beta``, default 0, over its
+   budget) on ``ReLeGSim-Small-v0`` playing levels 1-5 (``--level-probs``), guided through
+   :class:`sb3_iobc.app.zoo_guides.ReLeGSimGuideTable` by ``{1: move_to_position, 2: move_to_position, 3: flanking,
+   4: level4.zip, 5: level5.zip}`` (the expert zips read by the safe loader; they guide with sampled sentences,
+   ``--greedy-experts``: their most likely ones); one run per seed, in parallel;
 4. each distilled agent, evaluated per level on the same episodes (greedy and sampled), and the summary: its win
    rate over the expert's per level (in the mode the experts guided in), against the target of 90 %.
 
@@ -133,10 +133,12 @@ def distill(
     greedy_experts: bool = False,
     deadline: float | None = None,
     level3_guide: str = RULE_GUIDES[3],
+    final_beta: float = 0.0,
 ) -> str:
     """The distilled agent of one seed, guided by the table; writes ``distilled/seed{seed}.zip`` and its JSON.
 
-    ``level3_guide``: the rule guide of level 3 in the table (e.g. ``consistent_flanking``).
+    ``level3_guide``: the rule guide of level 3 in the table (e.g. ``consistent_flanking``). ``final_beta``: β at the
+    end of the budget, reached linearly from 2 (2: constant, the student imitates to the end).
 
     ``deadline`` (Unix seconds): stop there if the budget is not spent yet (the JSON records the steps made)."""
     _threads()
@@ -166,7 +168,7 @@ def distill(
     model.learn(
         steps,
         callback=[
-            BetaScheduleCallback(decay_steps=steps),
+            BetaScheduleCallback(decay_steps=steps, final_beta=final_beta),
             GuideStatsCallback(),
             _progress(f"distilled seed {seed}"),
             stop := _StopAt.make(deadline),
@@ -181,7 +183,8 @@ def distill(
             stats[k] = stats.get(k, 0) + v
     _write(zip_path.with_suffix(".json"), {"seed": seed, "steps": int(model.num_timesteps), "wall_s": round(wall, 1),
                                            "table": {str(k): v for k, v in table.items()}, "level_probs": level_probs,
-                                           "iobc_beta": 2.0, "beta_decay_steps": steps, "greedy_experts": greedy_experts,
+                                           "iobc_beta": 2.0, "beta_decay_steps": steps, "beta_decayed_to": final_beta,
+                                           "greedy_experts": greedy_experts,
                                            "stopped_at_deadline": bool(stop.stopped_early),
                                            "final_beta": float(model.iobc_beta),
                                            "guide_stats": stats})  # fmt: skip
@@ -363,6 +366,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="the RL experts guide with their most likely sentence (default: sampled sentences)")  # fmt: skip
     parser.add_argument("--level3-guide", default=RULE_GUIDES[3],
                         help="the rule guide of level 3 (a guide-table name, e.g. consistent_flanking)")  # fmt: skip
+    parser.add_argument("--final-beta", type=float, default=0.0,
+                        help="β at the end of the distillation, from 2 linearly (default 0; 2: constant)")  # fmt: skip
     parser.add_argument("--stop-after", choices=("experts", "expert-eval", "distill", "eval"), default=None)
     parser.add_argument("--out", default="experiments/out/distill")
     args = parser.parse_args(argv)
@@ -385,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
                            for lv in rule_guides
                            if not (out / "eval" / f"rule_level{lv}.json").exists()]),
         ("distill", [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
-                                args.level3_guide))
+                                args.level3_guide, args.final_beta))
                      for s in args.seeds
                      if not (out / "distilled" / f"seed{s}.zip").exists()]),
         ("eval", [(eval_job, ("distilled", f"seed{s}", [1, 2, 3, 4, 5], args.episodes, args.out, "", True))
