@@ -2,6 +2,7 @@
 
 python experiments/report.py experiments/out/main experiments/out/ablations
 python experiments/report.py experiments/out/bc_plateau     # the cloning runs of experiments/bc_plateau.py
+python experiments/report.py --level3 experiments/out/level3_fix   # issue #21 §1's test: passing level 3 and keeping it
 """
 
 from __future__ import annotations
@@ -12,6 +13,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from babyai import bootstrap_median
+
+LEVEL3_KEEP = 0.6  # issue #21 §1: the final level-3 win rate IOBC must keep
 
 
 def _fmt(values: list[Any], digits: int = 2) -> str:
@@ -81,7 +85,85 @@ def plateau_table(folder: Path) -> str:
     return "\n".join(out) + "\n"
 
 
+def _censored(values: list[float | None], budget: int) -> str:
+    """Median [bootstrap 95 % interval] of steps where None (never) counts as above the budget."""
+    never = budget + 1
+    med, lo, hi = bootstrap_median([never if v is None else v for v in values])
+
+    def show(x: float) -> str:
+        return f"> {budget:,}" if x >= never else f"{x:,.0f}"
+
+    missing = sum(v is None for v in values)
+    return f"{show(med)} [{show(lo)}, {show(hi)}]" + (f", never in {missing}/{len(values)}" if missing else "")
+
+
+def level3_table(folder: Path, baseline: str = "baseline") -> str:
+    """Issue #21 §1's test: the steps to pass level 3 (level 4 unlocked) and the final level-3 win rate, per arm.
+
+    Against ``baseline`` of the same seeds: the ratio of the median steps (≤ 0.5 asked), and per seed whether the
+    arm's final level-3 win rate is ≥ ``LEVEL3_KEEP`` and above the baseline's (4 of 5 seeds asked). Medians with a
+    percentile-bootstrap 95 % interval over the seeds; a seed that never passed counts as above the budget.
+    """
+    runs = [json.loads(p.read_text()) for p in sorted(folder.glob("*_s*.json")) if ".partial" not in p.name]
+    by_arm: dict[str, dict[int, dict[str, Any]]] = {}
+    for r in runs:
+        by_arm.setdefault(r["variant"], {})[int(r["seed"])] = r
+    if baseline not in by_arm:
+        raise SystemExit(f"{folder}: no {baseline!r} runs to compare with (arms: {sorted(by_arm)})")
+    base = by_arm[baseline]
+
+    def passed(r: dict[str, Any]) -> float | None:
+        v = r["rows"][-1]["reached_at"].get("4")
+        return None if v is None else float(v)
+
+    def final3(r: dict[str, Any]) -> float:
+        return float(r["rows"][-1]["win_rates"].get("3", 0.0))
+
+    budget = max(int(r["timesteps"]) for r in runs)
+    out = [
+        "| arm | seeds | steps to pass level 3 (level 4 unlocked), median [95 % CI] | ratio to the baseline's median "
+        "| final level-3 win rate, median [95 % CI] | seeds ≥ " + f"{LEVEL3_KEEP} and above the baseline's |",
+        "|---|---|---|---:|---|---|",
+    ]
+    never = budget + 1
+    base_med = float(np.median([never if passed(r) is None else passed(r) for r in base.values()]))
+    for arm in sorted(by_arm, key=lambda a: (a == baseline, a)):
+        group = by_arm[arm]
+        seeds = sorted(group)
+        steps = [passed(group[s]) for s in seeds]
+        med = float(np.median([never if v is None else v for v in steps]))
+        ratio = "-" if arm == baseline else (f"{med / base_med:.2f}" if base_med < never and med < never else
+                                             ("< " + f"{med / budget:.2f}" if med < never else "-"))  # fmt: skip
+        rates = [final3(group[s]) for s in seeds]
+        rmed, rlo, rhi = bootstrap_median(rates)
+        kept = [s for s in seeds if s in base and final3(group[s]) >= LEVEL3_KEEP and final3(group[s]) > final3(base[s])]
+        keep = (
+            "-"
+            if arm == baseline
+            else f"{len(kept)} of {len([s for s in seeds if s in base])} ({', '.join(map(str, kept)) or 'none'})"
+        )
+        out.append(f"| {arm} | {', '.join(map(str, seeds))} | {_censored(steps, budget)} | {ratio} | "
+                   f"{rmed:.2f} [{rlo:.2f}, {rhi:.2f}] | {keep} |")  # fmt: skip
+    out.append("\nPer seed: steps to pass level 3 / final level-3 win rate\n")
+    arms = sorted(by_arm, key=lambda a: (a == baseline, a))
+    out.append("| seed | " + " | ".join(arms) + " |")
+    out.append("|---:|" + "---|" * len(arms))
+    for s in sorted({s for g in by_arm.values() for s in g}):
+        cells = []
+        for arm in arms:
+            r = by_arm[arm].get(s)
+            cells.append("-" if r is None else
+                         f"{'never' if passed(r) is None else f'{passed(r):,.0f}'} / {final3(r):.2f}")  # fmt: skip
+        out.append(f"| {s} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
 if __name__ == "__main__":
-    for arg in sys.argv[1:]:
+    args = sys.argv[1:]
+    level3 = "--level3" in args
+    for arg in (a for a in args if a != "--level3"):
         folder = Path(arg)
-        print(plateau_table(folder) if any(folder.glob("level*.json")) else table(folder))
+        if level3:
+            print(level3_table(folder))
+        else:
+            print(plateau_table(folder) if any(folder.glob("level*.json")) else table(folder))
