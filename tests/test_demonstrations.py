@@ -108,6 +108,42 @@ def test_term_is_the_log_likelihood_with_the_lstm_state_replayed(sequence_length
     assert logs["demo_bc_loss"] == [pytest.approx(loss.item())]
 
 
+def test_vecnormalize_env_normalizes_the_demonstrations_too() -> None:
+    """The dataset is raw; a policy learning from a VecNormalize env sees normalized observations, so the term
+    evaluates the demonstrations normalized with the env's current statistics (and raw without VecNormalize)."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    demos = _guide_episodes()
+    plain = _model(demos, demo_batch_size=8)
+    env = VecNormalize(make_vec_env(GuidedIdentityEnv, n_envs=2, seed=0, env_kwargs={"episode_length": 5}), norm_reward=False)
+    env.obs_rms.mean[:] = 0.3  # statistics far from the identity (0, 1), as after some steps of a real env
+    env.obs_rms.var[:] = 0.04
+    model = IOBCRecurrentPPO("MlpLstmPolicy", env, demonstrations=demos, n_steps=16, batch_size=16, n_epochs=1,
+                             seed=0, policy_kwargs=SMALL, iobc_beta=0.0, demo_batch_size=8)  # fmt: skip
+    model.policy.load_state_dict(plain.policy.state_dict())
+    with th.no_grad():  # an action head far from its near-uniform initialization: the observations move the log-probs
+        th.manual_seed(0)
+        th.nn.init.normal_(model.policy.action_net.weight, std=3.0)
+    normalized = Demonstrations(env.normalize_obs(demos.observations).astype(np.float32), demos.actions, demos.episode_lengths)
+    expected = _by_hand(model, normalized)
+    assert np.abs(expected - _by_hand(model, demos)).mean() > 0.1  # the statistics matter here
+
+    own = model._demo_sampler_ready()
+    assert own is not None
+    drawn = []
+    draw = own.sample
+    own.sample = lambda: drawn.append(draw()) or drawn[-1]  # type: ignore[method-assign]
+    loss = model._demo_bc_loss(defaultdict(list))
+    assert loss is not None
+    rows = drawn[0].rows[drawn[0].valid]
+    assert loss.item() == pytest.approx(-expected[rows].mean(), rel=1e-5, abs=1e-6)
+    # norm_obs=False: nothing to normalize, the raw observations are the policy's.
+    env.norm_obs = False
+    loss = model._demo_bc_loss(defaultdict(list))
+    rows = drawn[1].rows[drawn[1].valid]
+    assert loss is not None and loss.item() == pytest.approx(-_by_hand(model, demos)[rows].mean(), rel=1e-5, abs=1e-6)
+
+
 def test_sampler_draws_every_step_equally_often() -> None:
     demos = _guide_episodes()  # 21 steps
     sampler = DemonstrationSampler(demos, batch_size=5, sequence_length=2, seed=1)
@@ -219,8 +255,11 @@ def test_imitation_trajectories_and_npz_layout(tmp_path) -> None:
     ]
     d = Demonstrations.from_trajectories(dict_trajs)
     assert sorted(d.observations) == ["a", "b"] and len(d) == 3
-    d.save(tmp_path / "own.npz")
+    assert d.save(tmp_path / "own.npz") == tmp_path / "own.npz"
     again = Demonstrations.load(tmp_path / "own.npz")
+    assert d.save(tmp_path / "no_suffix") == tmp_path / "no_suffix"  # the name given, not no_suffix.npz
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["no_suffix", "own.npz", "trajs.npz"]
+    np.testing.assert_array_equal(Demonstrations.load(tmp_path / "no_suffix").actions, [0, 1, 2])
     np.testing.assert_array_equal(again.observations["b"], np.ones((3, 2), np.uint8))
     np.testing.assert_array_equal(again.actions, [0, 1, 2])
 

@@ -36,7 +36,7 @@ each pass), and the term of a minibatch is the mean over its steps.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -239,8 +239,11 @@ class Demonstrations:
             f"(arrays obs, acts, indices); it has {sorted(files)}"
         )
 
-    def save(self, path: str | os.PathLike[str]) -> None:
+    def save(self, path: str | os.PathLike[str]) -> Path:
         """One ``.npz`` file (compressed): ``obs`` or ``obs.<key>`` per Dict key, ``acts``, ``episode_lengths``.
+
+        Written at ``path`` exactly (numpy's own ``savez`` would add ``.npz`` to a name without it, and ``load(path)``
+        would then not find it), atomically: a failure leaves the previous file or none. Returns the path.
 
         Not imitation's layout: that one keeps each episode's final observation, which a demonstration may not
         have (the play page's episodes do not), and has no Dict observations.
@@ -251,7 +254,12 @@ class Demonstrations:
         else:
             arrays["obs"] = self.observations
         arrays.update(acts=self.actions, episode_lengths=self.episode_lengths)
-        np.savez_compressed(path, **arrays)
+        target = Path(path)
+        partial = target.with_name(target.name + ".partial")
+        with open(partial, "wb") as f:  # a file object: numpy adds no suffix
+            np.savez_compressed(f, **arrays)
+        partial.replace(target)
+        return target
 
     # ------------------------------------------------------------------ fitting an env
     def _where(self, step: int) -> str:
@@ -432,11 +440,27 @@ class DemonstrationSampler:
         return batches
 
 
-def _gather(demonstrations: Demonstrations, rows: np.ndarray, device: th.device) -> Any:
+ObsNormalizer = Callable[[Any], Any]
+"""What ``VecNormalize.normalize_obs`` is: raw observations (an array, or a dict of them) in, normalized ones out."""
+
+
+def _gather(
+    demonstrations: Demonstrations, rows: np.ndarray, device: th.device, normalize: ObsNormalizer | None = None
+) -> Any:
+    """The observations of ``rows`` as tensors, normalized first when the env the policy learns from normalizes its
+    observations (``VecNormalize``: the policy never sees raw ones), then kept in each array's dtype, as the rollout
+    buffer keeps the env's."""
     flat = rows.reshape(-1)
-    if isinstance(demonstrations.observations, dict):
-        return {k: th.as_tensor(v[flat], device=device) for k, v in demonstrations.observations.items()}
-    return th.as_tensor(demonstrations.observations[flat], device=device)
+    obs = demonstrations.observations
+    if isinstance(obs, dict):
+        picked: Any = {k: v[flat] for k, v in obs.items()}
+        if normalize is not None:
+            picked = {k: np.asarray(v, dtype=obs[k].dtype) for k, v in normalize(picked).items()}
+        return {k: th.as_tensor(v, device=device) for k, v in picked.items()}
+    picked = obs[flat]
+    if normalize is not None:
+        picked = np.asarray(normalize(picked), dtype=obs.dtype)
+    return th.as_tensor(picked, device=device)
 
 
 def actions_tensor(actions: np.ndarray, action_space: spaces.Space, device: th.device) -> th.Tensor:
@@ -450,9 +474,12 @@ def actions_tensor(actions: np.ndarray, action_space: spaces.Space, device: th.d
     return tensor.float().reshape(len(tensor), -1)
 
 
-def replay_lstm_states(policy: Any, demonstrations: Demonstrations, batch: DemonstrationBatch) -> tuple[th.Tensor, th.Tensor]:
+def replay_lstm_states(
+    policy: Any, demonstrations: Demonstrations, batch: DemonstrationBatch, normalize_obs: ObsNormalizer | None = None
+) -> tuple[th.Tensor, th.Tensor]:
     """The actor LSTM's ``(h, c)``, ``(n_layers, n_seq, hidden)``, at each sequence's first step: zeros for a sequence
-    that starts its episode, else the state after the episode's earlier steps, replayed under ``no_grad``."""
+    that starts its episode, else the state after the episode's earlier steps, replayed under ``no_grad``
+    (``normalize_obs``: as :func:`demonstration_log_prob`)."""
     lstm = policy.lstm_actor
     n_seq = len(batch.offsets)
     h = th.zeros(lstm.num_layers, n_seq, lstm.hidden_size, device=policy.device)
@@ -465,7 +492,7 @@ def replay_lstm_states(policy: Any, demonstrations: Demonstrations, batch: Demon
     steps = np.arange(int(lengths.max()))
     rows = np.where(steps[None, :] < lengths[:, None], first[:, None] + steps[None, :], first[:, None])
     with th.no_grad():
-        obs = _gather(demonstrations, rows, policy.device)
+        obs = _gather(demonstrations, rows, policy.device, normalize_obs)
         features = BasePolicy.extract_features(policy, obs, policy.pi_features_extractor)  # the actor's, as get_distribution
         sequences = features.reshape(len(replay), len(steps), -1)
         packed = th.nn.utils.rnn.pack_padded_sequence(sequences, th.as_tensor(lengths), batch_first=True, enforce_sorted=False)
@@ -475,7 +502,11 @@ def replay_lstm_states(policy: Any, demonstrations: Demonstrations, batch: Demon
 
 
 def demonstration_log_prob(
-    policy: Any, demonstrations: Demonstrations, batch: DemonstrationBatch, action_space: spaces.Space
+    policy: Any,
+    demonstrations: Demonstrations,
+    batch: DemonstrationBatch,
+    action_space: spaces.Space,
+    normalize_obs: ObsNormalizer | None = None,
 ) -> tuple[th.Tensor, th.Tensor]:
     """``log π(a_demo|s_demo)`` of every row of ``batch`` under ``policy``, with the gradient, and the valid rows.
 
@@ -483,15 +514,19 @@ def demonstration_log_prob(
     replayed state (:func:`replay_lstm_states`; the episode start of a sequence that starts its episode resets it);
     a feed-forward policy evaluates each step alone.
 
+    The dataset holds raw observations. When the policy learns from a ``VecNormalize`` env, pass its
+    ``normalize_obs`` (the algorithms do): the observations are normalized with the env's current statistics, as
+    the rollout's are before the policy sees them.
+
     :return: ``log_prob`` ``(n_seq * max_len,)`` and ``valid`` ``(n_seq * max_len,)`` bool (padding rows hold the
         log-probability of a repeated step and must be left out)
     """
     device = policy.device
-    obs = _gather(demonstrations, batch.rows, device)
+    obs = _gather(demonstrations, batch.rows, device, normalize_obs)
     actions = actions_tensor(demonstrations.actions[batch.rows.reshape(-1)], action_space, device)
     valid = th.as_tensor(batch.valid.reshape(-1), device=device)
     if hasattr(policy, "lstm_actor"):
-        states = replay_lstm_states(policy, demonstrations, batch)
+        states = replay_lstm_states(policy, demonstrations, batch, normalize_obs)
         starts = np.zeros(batch.rows.shape, dtype=np.float32)
         starts[:, 0] = batch.offsets == 0
         distribution, _ = policy.get_distribution(obs, states, th.as_tensor(starts.reshape(-1), device=device))

@@ -289,7 +289,9 @@ class IOBCMixin:
         if sampler is None:
             return None
         batch = sampler.sample()
-        log_prob, valid = demonstration_log_prob(self.policy, sampler.demonstrations, batch, self.action_space)
+        vec_normalize = self.get_vec_normalize_env()  # type: ignore[attr-defined]
+        normalize = vec_normalize.normalize_obs if vec_normalize is not None and vec_normalize.norm_obs else None
+        log_prob, valid = demonstration_log_prob(self.policy, sampler.demonstrations, batch, self.action_space, normalize)
         usable = valid & (log_prob > IMPOSSIBLE_LOG_PROB)
         logs["impossible_demos"].append(float((valid & ~usable).sum().item()))
         if not bool(usable.any()):
