@@ -12,6 +12,7 @@ from sb3_iobc.common.demonstrations import Demonstrations
 from sb3_iobc.common.guides import GuideWrapper, ModelGuide, load_model_guide
 from sb3_iobc.common.language_guide import LanguageModelGuide
 from sb3_iobc.common.safe_load import CheckpointError, UnsafeCheckpointError, safe_load
+from sb3_iobc.common.safe_vecnormalize import safe_load_vecnormalize
 from sb3_iobc.iobc_ff import IOBCA2C, IOBCPPO, IOBCMaskablePPO
 from sb3_iobc.iobc_ppo import AutoregressiveLstmPolicy, IOBCRecurrentPPO
 from sb3_iobc.version import __version__
@@ -33,4 +34,5 @@ __all__ = [
     "__version__",
     "load_model_guide",
     "safe_load",
+    "safe_load_vecnormalize",
 ]

@@ -264,6 +264,28 @@ def test_a_model_zip_cannot_run_code(
     assert not marker.exists()
 
 
+def test_vecnormalize_statistics_cannot_run_code(
+    relegsim_model: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """rl-zoo loads ``<model folder>/<env>/vecnormalize.pkl`` beside a resumed model with VecNormalize.load (pickle):
+    a crafted file ran its payload. The safe loader refuses it, names what it refers to, and runs nothing."""
+    import pickle
+    import shutil
+
+    from tests.test_safe_vecnormalize import _Payload
+
+    monkeypatch.chdir(tmp_path)
+    marker = tmp_path / "pwned"
+    (tmp_path / "run" / "ReLeGSim-Small-v0").mkdir(parents=True)
+    model = Path(shutil.copy(relegsim_model, tmp_path / "run" / "model.zip"))
+    (tmp_path / "run" / "ReLeGSim-Small-v0" / "vecnormalize.pkl").write_bytes(pickle.dumps(_Payload(str(marker))))
+    argv = ["train", "--resume", str(model), "--timesteps", "64", "--no-progress", "--log-folder", str(tmp_path / "logs")]
+    assert cli(argv) == 2
+    err = capsys.readouterr().err
+    assert "vecnormalize.pkl: refers to" in err and "system" in err and "nothing was run" in err, err
+    assert not marker.exists()
+
+
 def test_the_safe_loader_resumes_and_plays(relegsim_model: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert cli(["evaluate", str(relegsim_model), "--levels", "1", "--episodes", "1"]) == 0
     argv = ["train", "--resume", str(relegsim_model), "--timesteps", "64", "--no-progress", "--log-folder",

@@ -504,8 +504,32 @@ def register_with_rl_zoo(env_packages: Sequence[str] = (), unsafe_load: bool = F
         vars(module)["StoreDict"] = LiteralStoreDict
     vars(rl_zoo3.enjoy)["yaml"] = _SafeYaml
     vars(rl_zoo3.utils)["yaml"] = _SafeYaml  # get_saved_hyperparams reads config.yml with yaml.UnsafeLoader
+    # vecnormalize.pkl: create_test_env (enjoy) and ExperimentManager._maybe_normalize (-i, and a file in the working
+    # directory without -i) call VecNormalize.load, which unpickles it.
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    for module in (rl_zoo3.utils, rl_zoo3.exp_manager):
+        vars(module)["VecNormalize"] = VecNormalize if unsafe_load else _VecNormalizeLoadingSafely
     if not unsafe_load:
         _load_enjoy_models_safely(rl_zoo3.enjoy)
+
+
+class _VecNormalizeLoadingSafely:
+    """Stands in for the name ``VecNormalize`` in rl_zoo3.utils and rl_zoo3.exp_manager, which only build it and call
+    its ``load``: building gives SB3's own ``VecNormalize``; ``load`` is
+    :func:`sb3_iobc.common.safe_vecnormalize.safe_load_vecnormalize` (nothing in the file runs)."""
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> Any:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        return VecNormalize(*args, **kwargs)
+
+    @staticmethod
+    def load(load_path: str, venv: Any) -> Any:
+        from sb3_iobc.common.safe_vecnormalize import safe_load_vecnormalize
+
+        print(f"Loading VecNormalize statistics {load_path} (safe loader: no code in the file runs)")
+        return safe_load_vecnormalize(load_path, venv)
 
 
 def _load_enjoy_models_safely(enjoy_module: Any) -> None:
