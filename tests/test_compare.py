@@ -424,6 +424,26 @@ def test_a_failing_figure_leaves_no_partial_file(tmp_path: Path, monkeypatch: py
     assert json.loads((tmp_path / "summary.json").read_text())["variants"]["iobc"]["seeds"] == [0]
 
 
+def test_initial_levels_reach_the_curriculum_callback(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--initial-levels`` (the paper's 3-level start) overrides the config's CurriculumCallback, in every arm."""
+    curriculum = "sb3_iobc.callbacks.CurriculumCallback"
+
+    def kwargs(variant: str, **spec: Any) -> dict[str, Any]:
+        callbacks = hyperparameters(RunSpec(variant, 0, 30000, ENV, "unused", **spec))["callback"]
+        return next(entry[curriculum] for entry in callbacks if curriculum in entry)
+
+    assert kwargs("iobc")["initial_levels"] == 1  # the CPU config's
+    assert kwargs("iobc", initial_levels=3)["initial_levels"] == kwargs("baseline", initial_levels=3)["initial_levels"] == 3
+    assert kwargs("iobc", initial_levels=3)["window"] == kwargs("iobc")["window"]  # the rest of the config's kept
+    with pytest.raises(ValueError, match="initial_levels must be at least 1"):
+        RunSpec("iobc", 0, 64, ENV, "unused", initial_levels=0)
+    with pytest.raises(ConfigError, match="initial_levels=3 given, but the entry has no CurriculumCallback"):
+        hyperparameters(RunSpec("iobc", 0, 64, "ReLeGSim-Small-Level3-v0", "unused", initial_levels=3))
+    with pytest.raises(SystemExit):
+        compare.main(["--initial-levels", "0", "--out", str(tmp_path / "o")])
+    assert "--initial-levels must be at least 1" in capsys.readouterr().err
+
+
 def test_an_arms_beta_schedule_reaches_its_beta_callback() -> None:
     """A variant's ``beta_schedule`` (e.g. the adaptive rule) is applied over the config's, beside its decay length."""
     beta = "sb3_iobc.callbacks.BetaScheduleCallback"

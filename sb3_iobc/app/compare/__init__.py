@@ -81,6 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--summary-only", action="store_true", help="only rebuild the table and plots")
     parser.add_argument("--policy-kwargs", default="{}", metavar="JSON",
                         help='merged into every run\'s policy_kwargs, e.g. \'{"spatial_head": false}\'')  # fmt: skip
+    parser.add_argument("--initial-levels", type=int, default=None, metavar="N",
+                        help="levels unlocked at the start of each run (default: the config's; the paper: 3)")  # fmt: skip
     parser.add_argument("--hyperparams", type=parse_override, nargs="+", default=[], metavar="KEY:VALUE",
                         help="override hyperparameters of every run, as in train, e.g. n_envs:2 n_steps:32")  # fmt: skip
     parser.add_argument("--env-package", action="append", default=[], help="import this package first (registers its envs)")
@@ -136,6 +138,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     policy_kwargs = _json_object(parser, args.policy_kwargs, "--policy-kwargs")
+    if args.initial_levels is not None and args.initial_levels < 1:
+        parser.error(f"--initial-levels must be at least 1, got {args.initial_levels}")
     ray_options = _ray_options(parser, args)
     out = args.out
     if ray_options is not None:
@@ -145,7 +149,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     extra = dict(args.hyperparams)
     specs = [
         RunSpec(v, s, args.timesteps, args.env, out, args.checkpoint_every, extra=extra, policy_kwargs=policy_kwargs,
-                env_packages=tuple(args.env_package), trusted_modules=tuple(args.trust_module))
+                env_packages=tuple(args.env_package), trusted_modules=tuple(args.trust_module),
+                initial_levels=args.initial_levels)
         for v in variants
         for s in args.seeds
     ]  # fmt: skip

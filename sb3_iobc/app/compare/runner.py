@@ -83,6 +83,8 @@ class RunSpec:
     :param config: the zoo YAML to read (None: the algorithm's shipped file)
     :param env_packages: modules to import so that they register their envs (train's ``--env-package``)
     :param trusted_modules: modules whose classes the config may name (train's ``--trust-module``)
+    :param initial_levels: levels unlocked at the start, over the config's ``CurriculumCallback`` (None: the
+        config's; the paper starts with 3, the CPU config with 1)
     """
 
     variant: str
@@ -96,6 +98,7 @@ class RunSpec:
     config: str | None = None
     env_packages: tuple[str, ...] = ()
     trusted_modules: tuple[str, ...] = ()
+    initial_levels: int | None = None
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -105,6 +108,8 @@ class RunSpec:
         # Below 1, earlier versions looped on learn(0) forever (and a kill left a 0-byte checkpoint behind).
         if self.checkpoint_every < 1:
             raise ValueError(f"checkpoint_every must be at least 1 env step, got {self.checkpoint_every}")
+        if self.initial_levels is not None and self.initial_levels < 1:
+            raise ValueError(f"initial_levels must be at least 1, got {self.initial_levels}")
 
     @property
     def stem(self) -> str:
@@ -159,7 +164,7 @@ def hyperparameters(spec: RunSpec) -> dict[str, Any]:
 
     :raise ConfigError: naming the file, entry and key of anything train would reject, or compare cannot honour
     """
-    from sb3_iobc.callbacks import BetaScheduleCallback
+    from sb3_iobc.callbacks import BetaScheduleCallback, CurriculumCallback
     from sb3_iobc.tensorboard import DashboardCallback
 
     trust_modules(*spec.trusted_modules, *spec.env_packages)  # as import_env_packages will, before build imports them
@@ -185,7 +190,13 @@ def hyperparameters(spec: RunSpec) -> dict[str, Any]:
             kwargs = {**kwargs, **dict(variant.beta_schedule)}  # the arm's own schedule over the config's
             if variant.decay_fraction is not None:
                 kwargs["decay_steps"] = decay_steps(variant.decay_fraction, spec.timesteps)
+        if issubclass(cls, CurriculumCallback) and spec.initial_levels is not None:
+            kwargs = {**kwargs, "initial_levels": spec.initial_levels}
         callbacks.append({name: kwargs})
+    if spec.initial_levels is not None and not any(
+        issubclass(resolve_name(name, where), CurriculumCallback) for name, _ in class_entries(callbacks)
+    ):
+        raise ConfigError(f"{where}: initial_levels={spec.initial_levels} given, but the entry has no CurriculumCallback")
     hp["callback"] = callbacks
     return hp
 
@@ -493,6 +504,7 @@ def run_one(spec: RunSpec) -> str:
         "timesteps": spec.timesteps,
         "policy_kwargs_override": spec.policy_kwargs,
         "hyperparams_override": spec.extra,
+        "initial_levels": spec.initial_levels,
         "wall_s": round(time.time() - started, 1),
         "rows": rows,
     }
