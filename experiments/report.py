@@ -3,6 +3,7 @@
 python experiments/report.py experiments/out/main experiments/out/ablations
 python experiments/report.py experiments/out/bc_plateau     # the cloning runs of experiments/bc_plateau.py
 python experiments/report.py --level3 experiments/out/level3_fix   # issue #21 §1's test: passing level 3 and keeping it
+python experiments/report.py --claims experiments/out/A experiments/out/B  # issue #21 §2: bootstrap intervals, Fig. 9
 """
 
 from __future__ import annotations
@@ -152,14 +153,88 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
         cells = []
         for arm in arms:
             r = by_arm[arm].get(s)
+            played = r is not None and "3" in r["rows"][-1]["win_rates"]
             cells.append("-" if r is None else
-                         f"{'never' if passed(r) is None else f'{passed(r):,.0f}'} / {final3(r):.2f}")  # fmt: skip
+                         f"{'never' if passed(r) is None else f'{passed(r):,.0f}'} / "
+                         + (f"{final3(r):.2f}" if played else "level 3 never opened"))  # fmt: skip
         out.append(f"| {s} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
+def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
+    """Runs of several folders by arm and seed; an arm recorded at two budgets becomes two arms (``name @ 80 k``)."""
+    runs = [json.loads(p.read_text()) for f in folders for p in sorted(f.glob("*_s*.json")) if ".partial" not in p.name]
+    budgets: dict[str, set[int]] = {}
+    for r in runs:
+        budgets.setdefault(r["variant"], set()).add(int(r["timesteps"]))
+    arms: dict[str, dict[int, dict[str, Any]]] = {}
+    for r in runs:
+        name = r["variant"] if len(budgets[r["variant"]]) == 1 else f"{r['variant']} @ {int(r['timesteps']) // 1000} k"
+        arms.setdefault(name, {})[int(r["seed"])] = r
+    return arms
+
+
+def _reached(run: dict[str, Any], level: int) -> float | None:
+    v = run["rows"][-1]["reached_at"].get(str(level))
+    return None if v is None else float(v)
+
+
+def claims_table(folders: list[Path], baseline: str = "baseline", levels: tuple[int, ...] = (2, 3, 4, 5)) -> str:
+    """Issue #21 §2: per arm, the steps to unlock each level and the final performance index, median and a
+    percentile-bootstrap 95 % interval over seeds (a seed that never unlocked a level counts as above the budget);
+    and the paper's Fig. 9 measure against ``baseline``: per seed, the steps for the arm to reach the highest level
+    the baseline reached, as a fraction of the baseline's steps (seeds where the baseline never left level 1 have
+    none; the arm not reaching that level within its budget counts as above it)."""
+    arms = _arms(folders)
+    candidates = [a for a in arms if a == baseline or a.startswith(f"{baseline} @ ")]
+    if not candidates:
+        raise SystemExit(f"{[str(f) for f in folders]}: no {baseline!r} runs (arms: {sorted(arms)})")
+    # The reference of the Fig. 9 measure: the baseline at its largest budget (the one that got furthest).
+    reference = max(candidates, key=lambda a: max(int(r["timesteps"]) for r in arms[a].values()))
+    order = sorted(arms, key=lambda a: (a in candidates, a))
+    out = ["| arm | seeds | budget | " + " | ".join(f"steps to unlock level {k}" for k in levels)
+           + " | final performance index | final max level |", "|---|---|---:|" + "---|" * (len(levels) + 2)]  # fmt: skip
+    for arm in order:
+        group = arms[arm]
+        seeds = sorted(group)
+        budget = max(int(group[s]["timesteps"]) for s in seeds)
+        cells = [_censored([_reached(group[s], k) for s in seeds], budget) for k in levels]
+        pmed, plo, phi = bootstrap_median([group[s]["rows"][-1]["performance_index"] for s in seeds])
+        lmed, llo, lhi = bootstrap_median([group[s]["rows"][-1]["max_level"] for s in seeds])
+        out.append(f"| {arm} | {', '.join(map(str, seeds))} | {budget:,} | " + " | ".join(cells)
+                   + f" | {pmed:.3f} [{plo:.3f}, {phi:.3f}] | {lmed:.0f} [{llo:.0f}, {lhi:.0f}] |")  # fmt: skip
+    base = arms[reference]
+    out += ["", f"Fig. 9 measure against `{reference}` (per seed: the level, the arm's steps / the baseline's):", "",
+            "| arm | per seed | median [95 % CI] | seeds |", "|---|---|---|---:|"]  # fmt: skip
+    for arm in order:
+        if arm in candidates:
+            continue
+        group, per_seed, ratios = arms[arm], [], []
+        for s in sorted(set(group) & set(base)):
+            top = int(base[s]["rows"][-1]["max_level"])
+            if top < 2:
+                per_seed.append(f"s{s}: baseline stayed on level 1")
+                continue
+            mine, theirs = _reached(group[s], top), _reached(base[s], top)
+            assert theirs is not None
+            budget = int(group[s]["timesteps"])
+            ratio = (budget + 1) / theirs if mine is None else mine / theirs
+            ratios.append(ratio)
+            per_seed.append(f"s{s}: L{top} {'> ' if mine is None else ''}{ratio:.2f}")
+        if ratios:
+            med, lo, hi = bootstrap_median(ratios)
+            summary = f"{med:.2f} [{lo:.2f}, {hi:.2f}]"
+        else:
+            summary = "-"
+        out.append(f"| {arm} | {'; '.join(per_seed)} | {summary} | {len(ratios)} |")
     return "\n".join(out) + "\n"
 
 
 if __name__ == "__main__":
     args = sys.argv[1:]
+    if args and args[0] == "--claims":
+        print(claims_table([Path(a) for a in args[1:]]))
+        sys.exit(0)
     level3 = "--level3" in args
     for arg in (a for a in args if a != "--level3"):
         folder = Path(arg)
