@@ -91,6 +91,60 @@ def test_a_payload_is_refused_and_never_run(tmp_path: Path) -> None:
     assert marker.exists()
 
 
+class _EvilDtype:
+    """np.dtype('V8') whose state declares an object field without the object flag: numpy would then read a pointer
+    from the file's bytes (found in review: a read and an increment at an address the file chooses)."""
+
+    def __reduce__(self):
+        return (np.dtype, ("V8", False, True), (3, "|", None, ("a",), {"a": (np.dtype("O"), 0)}, 8, 1, 0))
+
+
+class _EvilScalar:
+    def __reduce__(self):
+        from numpy._core.multiarray import scalar
+
+        return (scalar, (_EvilDtype(), (0x4141414141414141).to_bytes(8, "little")))
+
+
+class _FakeVecNormalize:
+    def __reduce__(self):
+        state = {"norm_obs_keys": None, "training": True, "norm_obs": True, "norm_reward": True, "clip_obs": _EvilScalar()}
+        return (VecNormalize, (), state)
+
+
+def test_a_crafted_dtype_never_reaches_numpy(tmp_path: Path) -> None:
+    """Every numpy name resolves to a record; arrays are built here, for plain numeric dtypes only."""
+    (tmp_path / "dtype.pkl").write_bytes(pickle.dumps(_FakeVecNormalize(), protocol=4))
+    with pytest.raises(CheckpointError, match=r"dtype 'V8' is not a plain numeric dtype"):
+        safe_load_vecnormalize(tmp_path / "dtype.pkl", make_vec_env("CartPole-v1", n_envs=1))
+
+
+@pytest.mark.parametrize("protocol", [2, 3, 4, 5])
+def test_every_pickle_protocol_of_sb3s_file_loads(tmp_path: Path, protocol: int) -> None:
+    saved = _stepped("CartPole-v1")
+    (tmp_path / "v.pkl").write_bytes(pickle.dumps(saved, protocol=protocol))
+    _assert_same(safe_load_vecnormalize(tmp_path / "v.pkl", make_vec_env("CartPole-v1", n_envs=2)), saved)
+
+
+def test_names_that_bypass_or_trick_the_lookup_are_refused(tmp_path: Path) -> None:
+    import copyreg
+
+    # EXT opcodes read copyreg's extension registry, not find_class: refused by opcode.
+    module = os.system.__module__  # posix (or nt)
+    copyreg.add_extension(module, "system", 0xBEEF)
+    try:
+        (tmp_path / "ext.pkl").write_bytes(pickle.dumps(os.system, protocol=2))
+    finally:
+        copyreg.remove_extension(module, "system", 0xBEEF)
+    with pytest.raises(UnsafeCheckpointError, match="uses the pickle opcode EXT2"):
+        safe_load_vecnormalize(tmp_path / "ext.pkl", make_vec_env("CartPole-v1", n_envs=1))
+    # A dotted name is not walked (no getattr, no module __getattr__), a module not imported is not imported.
+    for module, name in (("os", "path.__class__"), ("numpy", "f2py.Foo"), ("not_imported_module_xyz", "Thing")):
+        (tmp_path / "name.pkl").write_bytes(f"c{module}\n{name}\n.".encode())
+        with pytest.raises(UnsafeCheckpointError, match=f"refers to {module}.{name}"):
+            safe_load_vecnormalize(tmp_path / "name.pkl", make_vec_env("CartPole-v1", n_envs=1))
+
+
 def test_another_envs_statistics_are_named(tmp_path: Path) -> None:
     _stepped("CartPole-v1").save(tmp_path / "cartpole.pkl")
     with pytest.raises(CheckpointError, match=r"obs_rms.mean has shape \(4,\), the env's observations need \(3,\)"):
