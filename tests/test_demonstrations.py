@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 from collections import defaultdict
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -142,6 +143,47 @@ def test_vecnormalize_env_normalizes_the_demonstrations_too() -> None:
     loss = model._demo_bc_loss(defaultdict(list))
     rows = drawn[1].rows[drawn[1].valid]
     assert loss is not None and loss.item() == pytest.approx(-_by_hand(model, demos)[rows].mean(), rel=1e-5, abs=1e-6)
+
+
+class _ImageEnv(gym.Env):
+    """Channel-first uint8 images; the guide's action is whether the image is bright."""
+
+    observation_space = spaces.Box(0, 255, (1, 4, 4), np.uint8)
+    action_space = spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._obs = self.np_random.integers(0, 256, (1, 4, 4), dtype=np.uint8)
+        return self._obs, {"guide_action": int(self._obs.mean() > 127)}
+
+    def step(self, action):
+        reward = float(action == int(self._obs.mean() > 127))
+        obs, info = self.reset()
+        return obs, reward, False, False, info
+
+
+def test_raw_image_demonstrations_fit_a_vecnormalize_env() -> None:
+    """VecNormalize turns an image space into a float Box of ±clip_obs: the raw uint8 dataset is checked against the
+    env's own space and reaches the policy normalized, in the model's float32."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    env = _ImageEnv()
+    observations = np.stack([env.reset(seed=i)[0] for i in range(12)])
+    demos = Demonstrations.from_episodes([(observations[:6], np.ones(6, int)), (observations[6:], np.zeros(6, int))])
+    venv = VecNormalize(make_vec_env(_ImageEnv, n_envs=2, seed=0), norm_reward=False)
+    venv.obs_rms.mean[:] = 100.0
+    venv.obs_rms.var[:] = 900.0
+    model = IOBCPPO("MlpPolicy", venv, demonstrations=demos, n_steps=16, batch_size=16, seed=0, demo_batch_size=12)
+    assert model.observation_space.dtype == np.float32  # VecNormalize's remap of the image space
+    own = model._demo_sampler_ready()
+    assert own is not None
+    batch = own.sample()
+    loss = model._demo_bc_loss(defaultdict(list))
+    rows = batch.rows[batch.valid]
+    obs = th.as_tensor(venv.normalize_obs(demos.observations[rows]).astype(np.float32))
+    with th.no_grad():
+        _, log_prob, _ = model.policy.evaluate_actions(obs, th.as_tensor(demos.actions[rows]))
+    assert loss is not None and loss.item() == pytest.approx(-log_prob.mean().item(), rel=1e-5)
 
 
 def test_sampler_draws_every_step_equally_often() -> None:

@@ -447,19 +447,15 @@ ObsNormalizer = Callable[[Any], Any]
 def _gather(
     demonstrations: Demonstrations, rows: np.ndarray, device: th.device, normalize: ObsNormalizer | None = None
 ) -> Any:
-    """The observations of ``rows`` as tensors, normalized first when the env the policy learns from normalizes its
-    observations (``VecNormalize``: the policy never sees raw ones), then kept in each array's dtype, as the rollout
-    buffer keeps the env's."""
+    """The observations of ``rows`` as tensors, through ``normalize`` first when the env the policy learns from
+    normalizes its observations (``VecNormalize``: the policy never sees raw ones)."""
     flat = rows.reshape(-1)
     obs = demonstrations.observations
-    if isinstance(obs, dict):
-        picked: Any = {k: v[flat] for k, v in obs.items()}
-        if normalize is not None:
-            picked = {k: np.asarray(v, dtype=obs[k].dtype) for k, v in normalize(picked).items()}
-        return {k: th.as_tensor(v, device=device) for k, v in picked.items()}
-    picked = obs[flat]
+    picked: Any = {k: v[flat] for k, v in obs.items()} if isinstance(obs, dict) else obs[flat]
     if normalize is not None:
-        picked = np.asarray(normalize(picked), dtype=obs.dtype)
+        picked = normalize(picked)
+    if isinstance(picked, dict):
+        return {k: th.as_tensor(v, device=device) for k, v in picked.items()}
     return th.as_tensor(picked, device=device)
 
 
@@ -514,9 +510,9 @@ def demonstration_log_prob(
     replayed state (:func:`replay_lstm_states`; the episode start of a sequence that starts its episode resets it);
     a feed-forward policy evaluates each step alone.
 
-    The dataset holds raw observations. When the policy learns from a ``VecNormalize`` env, pass its
-    ``normalize_obs`` (the algorithms do): the observations are normalized with the env's current statistics, as
-    the rollout's are before the policy sees them.
+    The dataset holds raw observations. When the policy learns from a ``VecNormalize`` env, pass a function that
+    normalizes them as the rollout's are before the policy sees them (the algorithms pass the env's
+    ``normalize_obs`` with its current statistics, cast to the observation space's dtypes).
 
     :return: ``log_prob`` ``(n_seq * max_len,)`` and ``valid`` ``(n_seq * max_len,)`` bool (padding rows hold the
         log-probability of a repeated step and must be left out)

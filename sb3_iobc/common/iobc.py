@@ -251,7 +251,7 @@ class IOBCMixin:
                     f"{type(self).__name__} does not take demonstrations: its log-probabilities need each step's action "
                     "masks, which a demonstration dataset does not carry"
                 )
-            checked = demos.check(self.observation_space, self.action_space)
+            checked = demos.check(self._demo_observation_space(), self.action_space)
             recurrent = hasattr(self.policy, "lstm_actor")
             if not recurrent and self.demo_sequence_length not in (None, 1):
                 raise ValueError(
@@ -265,6 +265,43 @@ class IOBCMixin:
             self._demo_sampler = DemonstrationSampler(checked, batch_size, length, seed=seed)
             self._demo_source = demos
         return self._demo_sampler
+
+    def _demo_normalizer(self) -> Callable[[Any], Any] | None:
+        """With a ``VecNormalize`` env that normalizes observations: raw observations in, what the policy sees out
+        (the env's current statistics, then the model's observation dtypes, as the rollout buffer stores them)."""
+        vec_normalize = self.get_vec_normalize_env()  # type: ignore[attr-defined]
+        if vec_normalize is None or not vec_normalize.norm_obs:
+            return None
+        space: Any = self.observation_space
+
+        def normalize(obs: Any) -> Any:
+            out = vec_normalize.normalize_obs(obs)
+            if isinstance(out, dict):
+                return {k: np.asarray(v, dtype=space[k].dtype) for k, v in out.items()}
+            return np.asarray(out, dtype=space.dtype)
+
+        return normalize
+
+    def _demo_observation_space(self) -> spaces.Space:
+        """The space the dataset's raw observations must fit: the model's, or below a normalizing ``VecNormalize``
+        the env's own (VecNormalize turns an image space into a float Box of ±clip_obs)."""
+        space = self.observation_space
+        vec_normalize = self.get_vec_normalize_env()  # type: ignore[attr-defined]
+        if vec_normalize is None or not vec_normalize.norm_obs:
+            return space
+        raw = vec_normalize.venv.observation_space
+
+        def shapes(s: spaces.Space) -> Any:
+            return {k: v.shape for k, v in s.spaces.items()} if isinstance(s, spaces.Dict) else s.shape
+
+        if shapes(raw) != shapes(space):
+            raise ValueError(
+                f"demonstrations with VecNormalize: the env's observations have shapes {shapes(raw)} below VecNormalize "
+                f"and {shapes(space)} where the policy sees them (a wrapper above VecNormalize, e.g. VecTransposeImage, "
+                "changes them); demonstrations are normalized, not passed through other wrappers, so put VecNormalize "
+                "outermost or record the demonstrations in the policy's layout without VecNormalize"
+            )
+        return raw
 
     def _update_demo_beta(self) -> None:
         """β_demo of the current step count (before every update); a constant β_demo is left as set (e.g. by
@@ -289,8 +326,7 @@ class IOBCMixin:
         if sampler is None:
             return None
         batch = sampler.sample()
-        vec_normalize = self.get_vec_normalize_env()  # type: ignore[attr-defined]
-        normalize = vec_normalize.normalize_obs if vec_normalize is not None and vec_normalize.norm_obs else None
+        normalize = self._demo_normalizer()
         log_prob, valid = demonstration_log_prob(self.policy, sampler.demonstrations, batch, self.action_space, normalize)
         usable = valid & (log_prob > IMPOSSIBLE_LOG_PROB)
         logs["impossible_demos"].append(float((valid & ~usable).sum().item()))
