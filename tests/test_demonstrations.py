@@ -4,6 +4,7 @@ replayed, the loaders (imitation's trajectories, our npz, the play page's episod
 from __future__ import annotations
 
 import dataclasses
+import io
 from collections import defaultdict
 
 import gymnasium as gym
@@ -300,8 +301,12 @@ def test_imitation_trajectories_and_npz_layout(tmp_path) -> None:
     assert d.save(tmp_path / "own.npz") == tmp_path / "own.npz"
     again = Demonstrations.load(tmp_path / "own.npz")
     assert d.save(tmp_path / "no_suffix") == tmp_path / "no_suffix"  # the name given, not no_suffix.npz
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["no_suffix", "own.npz", "trajs.npz"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["no_suffix", "own.npz", "trajs.npz"]  # no .partial left
     np.testing.assert_array_equal(Demonstrations.load(tmp_path / "no_suffix").actions, [0, 1, 2])
+    buffer = io.BytesIO()
+    assert d.save(buffer) is None  # an open file is written as it is
+    (tmp_path / "from_buffer.npz").write_bytes(buffer.getvalue())
+    np.testing.assert_array_equal(Demonstrations.load(tmp_path / "from_buffer.npz").actions, [0, 1, 2])
     np.testing.assert_array_equal(again.observations["b"], np.ones((3, 2), np.uint8))
     np.testing.assert_array_equal(again.actions, [0, 1, 2])
 

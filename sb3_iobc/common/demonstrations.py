@@ -38,7 +38,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, BinaryIO, NamedTuple
 
 import numpy as np
 import torch as th
@@ -239,11 +239,12 @@ class Demonstrations:
             f"(arrays obs, acts, indices); it has {sorted(files)}"
         )
 
-    def save(self, path: str | os.PathLike[str]) -> Path:
+    def save(self, path: str | os.PathLike[str] | BinaryIO) -> Path | None:
         """One ``.npz`` file (compressed): ``obs`` or ``obs.<key>`` per Dict key, ``acts``, ``episode_lengths``.
 
         Written at ``path`` exactly (numpy's own ``savez`` would add ``.npz`` to a name without it, and ``load(path)``
-        would then not find it), atomically: a failure leaves the previous file or none. Returns the path.
+        would then not find it), atomically: a failure leaves the previous file or none. Returns the path (``None``
+        for an open binary file, which is written as it is).
 
         Not imitation's layout: that one keeps each episode's final observation, which a demonstration may not
         have (the play page's episodes do not), and has no Dict observations.
@@ -254,11 +255,17 @@ class Demonstrations:
         else:
             arrays["obs"] = self.observations
         arrays.update(acts=self.actions, episode_lengths=self.episode_lengths)
+        if hasattr(path, "write"):
+            np.savez_compressed(path, **arrays)
+            return None
         target = Path(path)
         partial = target.with_name(target.name + ".partial")
-        with open(partial, "wb") as f:  # a file object: numpy adds no suffix
-            np.savez_compressed(f, **arrays)
-        partial.replace(target)
+        try:
+            with open(partial, "wb") as f:  # a file object: numpy adds no suffix
+                np.savez_compressed(f, **arrays)
+            partial.replace(target)
+        finally:
+            partial.unlink(missing_ok=True)
         return target
 
     # ------------------------------------------------------------------ fitting an env
