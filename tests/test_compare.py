@@ -435,6 +435,8 @@ def test_initial_levels_reach_the_curriculum_callback(tmp_path: Path, capsys: py
     assert kwargs("iobc")["initial_levels"] == 1  # the CPU config's
     assert kwargs("iobc", initial_levels=3)["initial_levels"] == kwargs("baseline", initial_levels=3)["initial_levels"] == 3
     assert kwargs("iobc", initial_levels=3)["window"] == kwargs("iobc")["window"]  # the rest of the config's kept
+    assert RunSpec("iobc", 0, 64, ENV, "unused", initial_levels=3).stem == "iobc_s0_start3"  # never mixed with:
+    assert RunSpec("iobc", 0, 64, ENV, "unused").stem == "iobc_s0"
     with pytest.raises(ValueError, match="initial_levels must be at least 1"):
         RunSpec("iobc", 0, 64, ENV, "unused", initial_levels=0)
     with pytest.raises(ConfigError, match="initial_levels=3 given, but the entry has no CurriculumCallback"):

@@ -113,7 +113,9 @@ class RunSpec:
 
     @property
     def stem(self) -> str:
-        return f"{self.variant}_s{self.seed}"
+        # A start other than the config's is part of the name: a resume or a "done already" never mixes two starts.
+        start = "" if self.initial_levels is None else f"_start{self.initial_levels}"
+        return f"{self.variant}_s{self.seed}{start}"
 
 
 @dataclass(frozen=True)
