@@ -86,16 +86,48 @@ def plateau_table(folder: Path) -> str:
     return "\n".join(out) + "\n"
 
 
+def censored_median(values: Any) -> tuple[float, bool]:
+    """The median of ``values`` in which ``inf`` marks a censored value (never reached within the budget), and
+    whether it is only a lower bound: with an even count whose upper middle value is censored, the median lies above
+    the lower middle one; a censored middle value of an odd count gives ``inf``."""
+    x = np.sort(np.asarray(values, dtype=float))
+    n = len(x)
+    if n % 2:
+        return float(x[n // 2]), not np.isfinite(x[n // 2])
+    a, b = float(x[n // 2 - 1]), float(x[n // 2])
+    return ((a + b) / 2, False) if np.isfinite(b) else (a, True)
+
+
+def censored_bootstrap(values: Any, n: int = 10_000, seed: int = 0) -> tuple[float, bool, float, float]:
+    """:func:`censored_median` and a percentile-bootstrap 95 % interval of it (resampling the seeds); a resample whose
+    median is censored counts as ``inf``, and the ends are sample medians (no interpolation with ``inf``)."""
+    x = np.asarray(values, dtype=float)
+    point, bound = censored_median(x)
+    samples = np.sort(np.random.default_rng(seed).choice(x, size=(n, len(x)), replace=True), axis=1)
+    k = len(x)
+    if k % 2:
+        medians = samples[:, k // 2]
+    else:
+        a, b = samples[:, k // 2 - 1], samples[:, k // 2]
+        medians = np.where(np.isfinite(b), (a + b) / 2, np.inf)
+    return (
+        point,
+        bound,
+        float(np.percentile(medians, 2.5, method="lower")),
+        float(np.percentile(medians, 97.5, method="higher")),
+    )
+
+
 def _censored(values: list[float | None], budget: int) -> str:
-    """Median [bootstrap 95 % interval] of steps where None (never) counts as above the budget."""
-    never = budget + 1
-    med, lo, hi = bootstrap_median([never if v is None else v for v in values])
+    """Median [bootstrap 95 % interval] of steps, a seed that never got there counting as above the budget."""
+    point, bound, lo, hi = censored_bootstrap([np.inf if v is None else float(v) for v in values])
 
     def show(x: float) -> str:
-        return f"> {budget:,}" if x >= never else f"{x:,.0f}"
+        return f"> {budget:,}" if not np.isfinite(x) else f"{x:,.0f}"
 
+    shown = f"> {point:,.0f}" if bound and np.isfinite(point) else show(point)
     missing = sum(v is None for v in values)
-    return f"{show(med)} [{show(lo)}, {show(hi)}]" + (f", never in {missing}/{len(values)}" if missing else "")
+    return f"{shown} [{show(lo)}, {show(hi)}]" + (f", never in {missing}/{len(values)}" if missing else "")
 
 
 def level3_table(folder: Path, baseline: str = "baseline") -> str:
@@ -126,15 +158,21 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
         "| final level-3 win rate, median [95 % CI] | seeds ≥ " + f"{LEVEL3_KEEP} and above the baseline's |",
         "|---|---|---|---:|---|---|",
     ]
-    never = budget + 1
-    base_med = float(np.median([never if passed(r) is None else passed(r) for r in base.values()]))
+
+    def median_steps(group: dict[int, dict[str, Any]]) -> tuple[float, bool]:
+        return censored_median([np.inf if passed(r) is None else passed(r) for r in group.values()])
+
+    base_med, base_bound = median_steps(base)
+    base_low = base_med if np.isfinite(base_med) else float(budget)  # the baseline's median is at least this
     for arm in sorted(by_arm, key=lambda a: (a == baseline, a)):
         group = by_arm[arm]
         seeds = sorted(group)
         steps = [passed(group[s]) for s in seeds]
-        med = float(np.median([never if v is None else v for v in steps]))
-        ratio = "-" if arm == baseline else (f"{med / base_med:.2f}" if base_med < never and med < never else
-                                             ("< " + f"{med / budget:.2f}" if med < never else "-"))  # fmt: skip
+        med, bound = median_steps(group)
+        if arm == baseline or bound or not np.isfinite(med):
+            ratio = "-"  # the arm's own median is unknown (censored)
+        else:
+            ratio = f"< {med / base_low:.2f}" if base_bound else f"{med / base_med:.2f}"
         rates = [final3(group[s]) for s in seeds]
         rmed, rlo, rhi = bootstrap_median(rates)
         kept = [s for s in seeds if s in base and final3(group[s]) >= LEVEL3_KEEP and final3(group[s]) > final3(base[s])]
@@ -170,6 +208,8 @@ def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
     arms: dict[str, dict[int, dict[str, Any]]] = {}
     for r in runs:
         name = r["variant"] if len(budgets[r["variant"]]) == 1 else f"{r['variant']} @ {int(r['timesteps']) // 1000} k"
+        if r.get("initial_levels"):
+            name += f" (start {r['initial_levels']})"
         arms.setdefault(name, {})[int(r["seed"])] = r
     return arms
 
@@ -183,8 +223,8 @@ def claims_table(folders: list[Path], baseline: str = "baseline", levels: tuple[
     """Issue #21 §2: per arm, the steps to unlock each level and the final performance index, median and a
     percentile-bootstrap 95 % interval over seeds (a seed that never unlocked a level counts as above the budget);
     and the paper's Fig. 9 measure against ``baseline``: per seed, the steps for the arm to reach the highest level
-    the baseline reached, as a fraction of the baseline's steps (seeds where the baseline never left level 1 have
-    none; the arm not reaching that level within its budget counts as above it)."""
+    the baseline reached, as a fraction of the baseline's steps (seeds where the baseline never passed the levels
+    open from the start have none; the arm not reaching that level within its budget is censored: above its bound)."""
     arms = _arms(folders)
     candidates = [a for a in arms if a == baseline or a.startswith(f"{baseline} @ ")]
     if not candidates:
@@ -209,21 +249,30 @@ def claims_table(folders: list[Path], baseline: str = "baseline", levels: tuple[
     for arm in order:
         if arm in candidates:
             continue
-        group, per_seed, ratios = arms[arm], [], []
+        group, per_seed, ratios, bounds = arms[arm], [], [], []
         for s in sorted(set(group) & set(base)):
             top = int(base[s]["rows"][-1]["max_level"])
-            if top < 2:
-                per_seed.append(f"s{s}: baseline stayed on level 1")
-                continue
             mine, theirs = _reached(group[s], top), _reached(base[s], top)
-            assert theirs is not None
-            budget = int(group[s]["timesteps"])
-            ratio = (budget + 1) / theirs if mine is None else mine / theirs
-            ratios.append(ratio)
-            per_seed.append(f"s{s}: L{top} {'> ' if mine is None else ''}{ratio:.2f}")
+            if not theirs:  # None cannot happen (top is a level it reached); 0: open from the start
+                per_seed.append(f"s{s}: baseline never passed its starting levels")
+                continue
+            if mine is None:  # not reached within the arm's budget: censored (its ratio is above this bound)
+                bound = (int(group[s]["timesteps"]) + 1) / theirs
+                ratios.append(np.inf)
+                bounds.append(bound)
+                per_seed.append(f"s{s}: L{top} > {bound:.2f}")
+            else:
+                ratios.append(mine / theirs)
+                bounds.append(mine / theirs)
+                per_seed.append(f"s{s}: L{top} {mine / theirs:.2f}")
         if ratios:
-            med, lo, hi = bootstrap_median(ratios)
-            summary = f"{med:.2f} [{lo:.2f}, {hi:.2f}]"
+            med, bound, lo, hi = censored_bootstrap(ratios)
+            if not np.isfinite(med) or bound:
+                summary = f"> {censored_median(bounds)[0]:.2f} (censored) [{lo:.2f}, " + (
+                    f"{hi:.2f}]" if np.isfinite(hi) else "censored]"
+                )
+            else:
+                summary = f"{med:.2f} [{lo:.2f}, " + (f"{hi:.2f}]" if np.isfinite(hi) else "censored]")
         else:
             summary = "-"
         out.append(f"| {arm} | {'; '.join(per_seed)} | {summary} | {len(ratios)} |")
