@@ -94,7 +94,8 @@ def measure(world: int, threads: int, n_envs: int, steps: int) -> float:
 
 
 def measure_independent(processes: int, n_envs: int, steps: int) -> float:
-    """Env steps per second, summed, of ``processes`` plain 1-thread processes of ``n_envs`` envs side by side.
+    """Env steps per second of ``processes`` plain 1-thread processes of ``n_envs`` envs side by side: all their steps
+    over the slowest one's time, as the ranks are measured.
 
     Nothing is shared between them: this is the ceiling of data-parallel training on this machine, what the ranks
     would reach if their synchronization cost nothing.
@@ -107,7 +108,9 @@ def measure_independent(processes: int, n_envs: int, steps: int) -> float:
         args = (1, 0, 1, n_envs, steps, out, barrier)
         mp.start_processes(_worker, args=args, nprocs=processes, start_method="spawn")
         results = [json.loads(Path(f"{out}.{i}").read_text()) for i in range(processes)]
-    return float(sum(r["env_steps"] / r["seconds"] for r in results))
+    # As the ranks are timed: all the steps over the slowest process's time (a process that ends first must not
+    # leave the other running alone on both cores while still counting at its own rate).
+    return float(sum(r["env_steps"] for r in results) / max(r["seconds"] for r in results))
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
