@@ -95,7 +95,14 @@ $PY experiments/level3_diagnosis.py plot-run experiments/out/level3_diagnosis/ru
 # Issue #21 §3: IOBC vs beta = 0 on two BabyAI tasks with the BabyAI bot as guide, 5 seeds (about 32 min on one core).
 $PY experiments/babyai.py --tasks GoToRedBallGrey KeyCorridorS3R1 --steps 30720 61440 --seeds 0 1 2 3 4 \
   --out experiments/out/babyai
-# Issue #21 §1, the fix's 5-seed test (not run yet: 25 runs of 6-8 min on one core).
+# Issue #21 §1, the fix's 5-seed test (20 runs of about 7 min each, 2 at a time; made at 18fa5d0), and its tables.
 $PY -m sb3_iobc.app.compare --timesteps 40000 --seeds 0 1 2 3 4 --workers 2 \
-  --variants iobc iobc_consistent adaptive_beta adaptive_consistent baseline --checkpoint-every 5000 \
+  --variants iobc_consistent adaptive_consistent baseline iobc --checkpoint-every 5000 \
   --out experiments/out/level3_fix
+{ $PY experiments/report.py --level3 experiments/out/level3_fix; $PY experiments/report.py --claims experiments/out/level3_fix; } \
+  > experiments/out/level3_fix/tables.md
+$PY experiments/level3_diagnosis.py curves experiments/out/level3_fix --out experiments/out/level3_fix
+# Issue #22 §3: the distillation with beta held at 2 (no hand-over to RL), the experts and their evaluations copied
+# from experiments/out/distill as for distill_40k.
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 20000 --seeds 0 1 2 3 --episodes 100 --workers 2 \
+  --final-beta 2 --out experiments/out/distill_constant
