@@ -258,11 +258,20 @@ def evaluate_rule(name: str, level: int, episodes: int) -> dict[str, Any]:
             "mean_length": float(np.mean(lengths))}  # fmt: skip
 
 
-def eval_job(kind: str, name: str, levels: list[int], episodes: int, out: str, agent: str = "", sampled: bool = True) -> str:
+def eval_job(
+    kind: str,
+    name: str,
+    levels: list[int],
+    episodes: int,
+    out: str,
+    agent: str = "",
+    sampled: bool = True,
+    greedy: bool = True,
+) -> str:
     """Evaluate one player on ``levels``, writing ``eval/{kind}_{name}.json``.
 
-    ``kind``: ``expert`` / ``distilled`` (the zip ``name`` in its folder, played greedily and, with ``sampled``, with
-    sampled actions too) or ``rule`` (the rule guide ``agent``)."""
+    ``kind``: ``expert`` / ``distilled`` (the zip ``name`` in its folder, played greedily unless not ``greedy`` and,
+    with ``sampled``, with sampled actions too) or ``rule`` (the rule guide ``agent``)."""
     _threads()
     path = Path(out) / "eval" / f"{kind}_{name}.json"
     started = time.perf_counter()
@@ -272,7 +281,7 @@ def eval_job(kind: str, name: str, levels: list[int], episodes: int, out: str, a
             rows.append(evaluate_rule(agent, level, episodes))
             continue
         zip_path = Path(out) / ("experts" if kind == "expert" else "distilled") / f"{name}.zip"
-        for deterministic in (True, False) if sampled else (True,):
+        for deterministic in [True] * greedy + [False] * sampled:
             rows.append(evaluate_model(str(zip_path), level, episodes, deterministic))
     _write(path, {"kind": kind, "name": name, "rows": rows, "wall_s": round(time.perf_counter() - started, 1)})
     return f"eval {kind} {name}: " + ", ".join(f"L{r['level']}{'' if r.get('deterministic', True) else ' sampled'} "
@@ -360,6 +369,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="the distilled agent's sampling probabilities of levels 1-5")  # fmt: skip
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--sampled", action="store_true", help="evaluate the experts' sampled actions too")
+    parser.add_argument("--sampled-only", action="store_true",
+                        help="evaluate experts and distilled agents with sampled actions only (the target's)")  # fmt: skip
     parser.add_argument("--train-until", default=None, metavar="HH:MM",
                         help="UTC time at which the distillation stops even if its budget is not spent")  # fmt: skip
     parser.add_argument("--greedy-experts", action="store_true",
@@ -383,7 +394,8 @@ def main(argv: list[str] | None = None) -> int:
     phases: list[tuple[str, list[tuple[Callable[..., str], tuple[Any, ...]]]]] = [
         ("experts", [(train_expert, (lv, args.expert_steps, args.expert_seed, args.out)) for lv in EXPERT_LEVELS
                      if not (out / "experts" / f"level{lv}.zip").exists()]),
-        ("expert-eval", [(eval_job, ("expert", f"level{lv}", [lv], args.episodes, args.out, "", args.sampled))
+        ("expert-eval", [(eval_job, ("expert", f"level{lv}", [lv], args.episodes, args.out, "",
+                                     args.sampled or args.sampled_only, not args.sampled_only))
                          for lv in EXPERT_LEVELS
                          if not (out / "eval" / f"expert_level{lv}.json").exists()]
                         + [(eval_job, ("rule", f"level{lv}", [lv], args.episodes, args.out, rule_guides[lv], False))
@@ -393,7 +405,8 @@ def main(argv: list[str] | None = None) -> int:
                                 args.level3_guide, args.final_beta))
                      for s in args.seeds
                      if not (out / "distilled" / f"seed{s}.zip").exists()]),
-        ("eval", [(eval_job, ("distilled", f"seed{s}", [1, 2, 3, 4, 5], args.episodes, args.out, "", True))
+        ("eval", [(eval_job, ("distilled", f"seed{s}", [1, 2, 3, 4, 5], args.episodes, args.out, "", True,
+                              not args.sampled_only))
                   for s in args.seeds
                   if not (out / "eval" / f"distilled_seed{s}.json").exists()]),
     ]  # fmt: skip
