@@ -286,6 +286,38 @@ def test_vecnormalize_statistics_cannot_run_code(
     assert not marker.exists()
 
 
+def test_rl_zoo_loads_vecnormalize_statistics_through_the_safe_loader(tmp_path: Path) -> None:
+    """Every rl_zoo3 module that calls VecNormalize.load (enjoy's create_test_env, train -i's _maybe_normalize) gets
+    the safe stand-in, and --unsafe-load gives SB3's class back."""
+    import pickle
+
+    import rl_zoo3.exp_manager
+    import rl_zoo3.utils
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sb3_iobc.app.zoo import register_with_rl_zoo
+    from sb3_iobc.common.safe_load import UnsafeCheckpointError
+    from tests.test_safe_vecnormalize import _Payload
+
+    (tmp_path / "evil.pkl").write_bytes(pickle.dumps(_Payload(str(tmp_path / "ran"))))
+    try:
+        register_with_rl_zoo(unsafe_load=False)
+        for module in (rl_zoo3.utils, rl_zoo3.exp_manager):
+            stand_in = vars(module)["VecNormalize"]
+            built = stand_in(make_vec_env("CartPole-v1", n_envs=1))
+            assert type(built) is VecNormalize  # building gives SB3's own class (its pickles name SB3's class)
+            built.save(tmp_path / "stats.pkl")
+            assert type(stand_in.load(str(tmp_path / "stats.pkl"), make_vec_env("CartPole-v1", n_envs=1))) is VecNormalize
+            with pytest.raises(UnsafeCheckpointError):
+                stand_in.load(str(tmp_path / "evil.pkl"), make_vec_env("CartPole-v1", n_envs=1))
+        register_with_rl_zoo(unsafe_load=True)
+        assert rl_zoo3.utils.VecNormalize is VecNormalize and rl_zoo3.exp_manager.VecNormalize is VecNormalize
+    finally:
+        register_with_rl_zoo(unsafe_load=False)
+    assert not (tmp_path / "ran").exists()
+
+
 def test_the_safe_loader_resumes_and_plays(relegsim_model: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert cli(["evaluate", str(relegsim_model), "--levels", "1", "--episodes", "1"]) == 0
     argv = ["train", "--resume", str(relegsim_model), "--timesteps", "64", "--no-progress", "--log-folder",
