@@ -106,3 +106,7 @@ $PY experiments/level3_diagnosis.py curves experiments/out/level3_fix --out expe
 # from experiments/out/distill as for distill_40k.
 $PY experiments/distill.py --expert-steps 40000 --distill-steps 20000 --seeds 0 1 2 3 --episodes 100 --workers 2 \
   --final-beta 2 --out experiments/out/distill_constant
+# ... and the first distillation's agents and experts evaluated again on 500 episodes per level (copied zips).
+mkdir -p experiments/out/distill_eval500 && cp -r experiments/out/distill/{experts,distilled} experiments/out/distill_eval500/
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 20000 --seeds 0 1 2 3 --episodes 500 --sampled-only \
+  --workers 2 --out experiments/out/distill_eval500
