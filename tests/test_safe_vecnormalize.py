@@ -119,6 +119,23 @@ def test_a_crafted_dtype_never_reaches_numpy(tmp_path: Path) -> None:
         safe_load_vecnormalize(tmp_path / "dtype.pkl", make_vec_env("CartPole-v1", n_envs=1))
 
 
+class _HugeEmptyArray:
+    """An array record whose shape's product wraps to 0 in int64 while its data is empty."""
+
+    def __reduce__(self):
+        from numpy._core.multiarray import _reconstruct
+
+        return (_reconstruct, (np.ndarray, (0,), b"b"), (1, (2**32, 2**32), np.dtype("f8"), False, b""))
+
+
+def test_an_array_whose_size_does_not_match_its_data_is_named(tmp_path: Path) -> None:
+    saved = _stepped("CartPole-v1")
+    saved.obs_rms.mean = _HugeEmptyArray()  # type: ignore[assignment]
+    (tmp_path / "huge.pkl").write_bytes(pickle.dumps(saved, protocol=4))
+    with pytest.raises(CheckpointError, match=r"an array of shape \(4294967296, 4294967296\) and dtype float64 needs"):
+        safe_load_vecnormalize(tmp_path / "huge.pkl", make_vec_env("CartPole-v1", n_envs=1))
+
+
 @pytest.mark.parametrize("protocol", [2, 3, 4, 5])
 def test_every_pickle_protocol_of_sb3s_file_loads(tmp_path: Path, protocol: int) -> None:
     saved = _stepped("CartPole-v1")

@@ -191,7 +191,7 @@ def _from_bytes(raw: Any, dtype: np.dtype, shape: tuple[int, ...], fortran: bool
         raw = bytes(raw)
     if not isinstance(raw, bytes):
         raise CheckpointError(f"{where}: an array's data must be bytes")
-    expected = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    expected = math.prod(shape) * dtype.itemsize  # exact: numpy's int64 product could wrap to match
     if len(raw) != expected:
         raise CheckpointError(f"{where}: an array of shape {shape} and dtype {dtype} needs {expected} bytes, has {len(raw)}")
     return np.frombuffer(raw, dtype=dtype).reshape(shape, order="F" if fortran else "C").copy()
