@@ -184,6 +184,7 @@ def hyperparameters(spec: RunSpec) -> dict[str, Any]:
     hp = check_hyperparams(hp, variant.algo, where)
     _check_env_keys(hp, where)
     callbacks = []
+    has_curriculum = False
     for name, kwargs in class_entries(hp.get("callback")):
         cls = resolve_name(name, f"{where}: callback")
         if issubclass(cls, DashboardCallback):
@@ -192,12 +193,12 @@ def hyperparameters(spec: RunSpec) -> dict[str, Any]:
             kwargs = {**kwargs, **dict(variant.beta_schedule)}  # the arm's own schedule over the config's
             if variant.decay_fraction is not None:
                 kwargs["decay_steps"] = decay_steps(variant.decay_fraction, spec.timesteps)
-        if issubclass(cls, CurriculumCallback) and spec.initial_levels is not None:
-            kwargs = {**kwargs, "initial_levels": spec.initial_levels}
+        if issubclass(cls, CurriculumCallback):
+            has_curriculum = True
+            if spec.initial_levels is not None:
+                kwargs = {**kwargs, "initial_levels": spec.initial_levels}
         callbacks.append({name: kwargs})
-    if spec.initial_levels is not None and not any(
-        issubclass(resolve_name(name, where), CurriculumCallback) for name, _ in class_entries(callbacks)
-    ):
+    if spec.initial_levels is not None and not has_curriculum:
         raise ConfigError(f"{where}: initial_levels={spec.initial_levels} given, but the entry has no CurriculumCallback")
     hp["callback"] = callbacks
     return hp
