@@ -38,8 +38,13 @@ def _at(run: dict[str, Any], share: float, key: str) -> float | None:
     return run["rows"][-1][key] if run["rows"] else None
 
 
+def _load_runs(folders: list[Path]) -> list[dict[str, Any]]:
+    """The finished compare runs (``<variant>_s<seed>[...].json``) of the folders."""
+    return [json.loads(p.read_text()) for f in folders for p in sorted(f.glob("*_s*.json")) if ".partial" not in p.name]
+
+
 def table(folder: Path) -> str:
-    runs = [json.loads(p.read_text()) for p in sorted(folder.glob("*_s*.json")) if ".partial" not in p.name]
+    runs = _load_runs([folder])
     first = ("iobc", "baseline")
     variants = sorted({r["variant"] for r in runs}, key=lambda v: (first.index(v) if v in first else len(first), v))
     names = ", ".join(f"{r['variant']} s{r['seed']}" for r in runs)
@@ -130,6 +135,26 @@ def _censored(values: list[float | None], budget: int) -> str:
     return f"{shown} [{show(lo)}, {show(hi)}]" + (f", never in {missing}/{len(values)}" if missing else "")
 
 
+def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
+    """Runs of several folders by arm and seed; an arm recorded at two budgets becomes two arms (``name @ 80 k``)."""
+    runs = _load_runs(folders)
+    budgets: dict[str, set[int]] = {}
+    for r in runs:
+        budgets.setdefault(r["variant"], set()).add(int(r["timesteps"]))
+    arms: dict[str, dict[int, dict[str, Any]]] = {}
+    for r in runs:
+        name = r["variant"] if len(budgets[r["variant"]]) == 1 else f"{r['variant']} @ {int(r['timesteps']) // 1000} k"
+        if r.get("initial_levels"):
+            name += f" (start {r['initial_levels']})"
+        arms.setdefault(name, {})[int(r["seed"])] = r
+    return arms
+
+
+def _reached(run: dict[str, Any], level: int) -> float | None:
+    v = run["rows"][-1]["reached_at"].get(str(level))
+    return None if v is None else float(v)
+
+
 def level3_table(folder: Path, baseline: str = "baseline") -> str:
     """Issue #21 §1's test: the steps to pass level 3 (level 4 unlocked) and the final level-3 win rate, per arm.
 
@@ -137,22 +162,18 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
     arm's final level-3 win rate is ≥ ``LEVEL3_KEEP`` and above the baseline's (4 of 5 seeds asked). Medians with a
     percentile-bootstrap 95 % interval over the seeds; a seed that never passed counts as above the budget.
     """
-    runs = [json.loads(p.read_text()) for p in sorted(folder.glob("*_s*.json")) if ".partial" not in p.name]
-    by_arm: dict[str, dict[int, dict[str, Any]]] = {}
-    for r in runs:
-        by_arm.setdefault(r["variant"], {})[int(r["seed"])] = r
+    by_arm = _arms([folder])
     if baseline not in by_arm:
         raise SystemExit(f"{folder}: no {baseline!r} runs to compare with (arms: {sorted(by_arm)})")
     base = by_arm[baseline]
 
     def passed(r: dict[str, Any]) -> float | None:
-        v = r["rows"][-1]["reached_at"].get("4")
-        return None if v is None else float(v)
+        return _reached(r, 4)
 
     def final3(r: dict[str, Any]) -> float:
         return float(r["rows"][-1]["win_rates"].get("3", 0.0))
 
-    budget = max(int(r["timesteps"]) for r in runs)
+    budget = max(int(r["timesteps"]) for group in by_arm.values() for r in group.values())
     out = [
         "| arm | seeds | steps to pass level 3 (level 4 unlocked), median [95 % CI] | ratio to the baseline's median "
         "| final level-3 win rate, median [95 % CI] | seeds ≥ " + f"{LEVEL3_KEEP} and above the baseline's |",
@@ -197,26 +218,6 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
                          + (f"{final3(r):.2f}" if played else "level 3 never opened"))  # fmt: skip
         out.append(f"| {s} | " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
-
-
-def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
-    """Runs of several folders by arm and seed; an arm recorded at two budgets becomes two arms (``name @ 80 k``)."""
-    runs = [json.loads(p.read_text()) for f in folders for p in sorted(f.glob("*_s*.json")) if ".partial" not in p.name]
-    budgets: dict[str, set[int]] = {}
-    for r in runs:
-        budgets.setdefault(r["variant"], set()).add(int(r["timesteps"]))
-    arms: dict[str, dict[int, dict[str, Any]]] = {}
-    for r in runs:
-        name = r["variant"] if len(budgets[r["variant"]]) == 1 else f"{r['variant']} @ {int(r['timesteps']) // 1000} k"
-        if r.get("initial_levels"):
-            name += f" (start {r['initial_levels']})"
-        arms.setdefault(name, {})[int(r["seed"])] = r
-    return arms
-
-
-def _reached(run: dict[str, Any], level: int) -> float | None:
-    v = run["rows"][-1]["reached_at"].get(str(level))
-    return None if v is None else float(v)
 
 
 def claims_table(folders: list[Path], baseline: str = "baseline", levels: tuple[int, ...] = (2, 3, 4, 5)) -> str:
