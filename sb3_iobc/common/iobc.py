@@ -266,11 +266,16 @@ class IOBCMixin:
             self._demo_source = demos
         return self._demo_sampler
 
+    def _observation_normalizer(self) -> Any:
+        """The env's ``VecNormalize`` if it normalizes observations (the policy never sees raw ones), else None."""
+        vec_normalize = self.get_vec_normalize_env()  # type: ignore[attr-defined]
+        return vec_normalize if vec_normalize is not None and vec_normalize.norm_obs else None
+
     def _demo_normalizer(self) -> Callable[[Any], Any] | None:
         """With a ``VecNormalize`` env that normalizes observations: raw observations in, what the policy sees out
         (the env's current statistics, then the model's observation dtypes, as the rollout buffer stores them)."""
-        vec_normalize = self.get_vec_normalize_env()  # type: ignore[attr-defined]
-        if vec_normalize is None or not vec_normalize.norm_obs:
+        vec_normalize = self._observation_normalizer()
+        if vec_normalize is None:
             return None
         space: Any = self.observation_space
 
@@ -286,8 +291,8 @@ class IOBCMixin:
         """The space the dataset's raw observations must fit: the model's, or below a normalizing ``VecNormalize``
         the env's own (VecNormalize turns an image space into a float Box of ±clip_obs)."""
         space = self.observation_space
-        vec_normalize = self.get_vec_normalize_env()  # type: ignore[attr-defined]
-        if vec_normalize is None or not vec_normalize.norm_obs:
+        vec_normalize = self._observation_normalizer()
+        if vec_normalize is None:
             return space
         raw = vec_normalize.venv.observation_space
 
