@@ -81,15 +81,20 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def measure(world: int, threads: int, n_envs: int, steps: int) -> float:
-    """Env steps per second (all ranks together) of one fresh run of ``world`` processes."""
+def _spawn(nprocs: int, world: int, port: int, threads: int, n_envs: int, steps: int, barrier: Any = None) -> list[Any]:
+    """Run ``nprocs`` fresh :func:`_worker` processes; the results they wrote (rank 0's only, unless ``barrier``)."""
     import torch.multiprocessing as mp
 
     with tempfile.TemporaryDirectory() as folder:
         out = str(Path(folder) / "result.json")
-        args = (world, _free_port(), threads, n_envs, steps, out)
-        mp.start_processes(_worker, args=args, nprocs=world, start_method="spawn")
-        result = json.loads(Path(f"{out}.0").read_text())
+        mp.start_processes(_worker, args=(world, port, threads, n_envs, steps, out, barrier), nprocs=nprocs,
+                           start_method="spawn")  # fmt: skip
+        return [json.loads(p.read_text()) for p in sorted(Path(folder).glob("result.json.*"))]
+
+
+def measure(world: int, threads: int, n_envs: int, steps: int) -> float:
+    """Env steps per second (all ranks together) of one fresh run of ``world`` processes."""
+    (result,) = _spawn(world, world, _free_port(), threads, n_envs, steps)
     return float(result["env_steps"] / result["seconds"])
 
 
@@ -102,12 +107,8 @@ def measure_independent(processes: int, n_envs: int, steps: int) -> float:
     """
     import torch.multiprocessing as mp
 
-    barrier = mp.get_context("spawn").Barrier(processes)
-    with tempfile.TemporaryDirectory() as folder:
-        out = str(Path(folder) / "result.json")
-        args = (1, 0, 1, n_envs, steps, out, barrier)
-        mp.start_processes(_worker, args=args, nprocs=processes, start_method="spawn")
-        results = [json.loads(Path(f"{out}.{i}").read_text()) for i in range(processes)]
+    results = _spawn(processes, 1, 0, 1, n_envs, steps, mp.get_context("spawn").Barrier(processes))
+    assert len(results) == processes
     # As the ranks are timed: all the steps over the slowest process's time (a process that ends first must not
     # leave the other running alone on both cores while still counting at its own rate).
     return float(sum(r["env_steps"] for r in results) / max(r["seconds"] for r in results))
