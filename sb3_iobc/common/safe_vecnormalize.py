@@ -149,9 +149,6 @@ class _RestrictedUnpickler(pickle.Unpickler):
             f"run. {UNSAFE_HINT}"
         )
 
-    def persistent_load(self, pid: Any) -> Any:
-        raise UnsafeCheckpointError(f"{self.where}: holds a persistent reference ({pid!r}); not VecNormalize statistics")
-
 
 def _state(obj: Any, kind: type[_Recorded], where: str, name: str) -> dict[str, Any]:
     if not isinstance(obj, kind) or not isinstance(obj.state, dict):
