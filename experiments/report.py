@@ -150,6 +150,26 @@ def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
     return arms
 
 
+def _baselines(arms: dict[str, dict[int, dict[str, Any]]], baseline: str) -> dict[Any, str]:
+    """Per curriculum start (``initial_levels``, None: the config's), the ``baseline`` arm to compare with: the one
+    with the largest budget (the one that got furthest). Arms are only compared with a baseline of their own start."""
+    found: dict[Any, str] = {}
+    for name, group in arms.items():
+        run = next(iter(group.values()))
+        if run["variant"] != baseline:
+            continue
+        start, other = run.get("initial_levels"), found.get(run.get("initial_levels"))
+        if other is None or max(int(r["timesteps"]) for r in group.values()) > max(
+            int(r["timesteps"]) for r in arms[other].values()
+        ):
+            found[start] = name
+    return found
+
+
+def _start(group: dict[int, dict[str, Any]]) -> Any:
+    return next(iter(group.values())).get("initial_levels")
+
+
 def _reached(run: dict[str, Any], level: int) -> float | None:
     v = run["rows"][-1]["reached_at"].get(str(level))
     return None if v is None else float(v)
@@ -163,9 +183,9 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
     percentile-bootstrap 95 % interval over the seeds; a seed that never passed counts as above the budget.
     """
     by_arm = _arms([folder])
-    if baseline not in by_arm:
+    baselines = _baselines(by_arm, baseline)
+    if not baselines:
         raise SystemExit(f"{folder}: no {baseline!r} runs to compare with (arms: {sorted(by_arm)})")
-    base = by_arm[baseline]
 
     def passed(r: dict[str, Any]) -> float | None:
         return _reached(r, 4)
@@ -183,14 +203,16 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
     def median_steps(group: dict[int, dict[str, Any]]) -> tuple[float, bool]:
         return censored_median([np.inf if passed(r) is None else passed(r) for r in group.values()])
 
-    base_med, base_bound = median_steps(base)
-    base_low = base_med if np.isfinite(base_med) else float(budget)  # the baseline's median is at least this
-    for arm in sorted(by_arm, key=lambda a: (a == baseline, a)):
+    is_base = set(baselines.values())
+    for arm in sorted(by_arm, key=lambda a: (a in is_base, a)):
         group = by_arm[arm]
+        base = by_arm.get(baselines.get(_start(group), ""), {})
         seeds = sorted(group)
         steps = [passed(group[s]) for s in seeds]
         med, bound = median_steps(group)
-        if arm == baseline or bound or not np.isfinite(med):
+        base_med, base_bound = median_steps(base) if base else (np.inf, True)
+        base_low = base_med if np.isfinite(base_med) else float(budget)  # the baseline's median is at least this
+        if arm in is_base or not base or bound or not np.isfinite(med):
             ratio = "-"  # the arm's own median is unknown (censored)
         else:
             ratio = f"< {med / base_low:.2f}" if base_bound else f"{med / base_med:.2f}"
@@ -199,13 +221,13 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
         kept = [s for s in seeds if s in base and final3(group[s]) >= LEVEL3_KEEP and final3(group[s]) > final3(base[s])]
         keep = (
             "-"
-            if arm == baseline
+            if arm in is_base or not base
             else f"{len(kept)} of {len([s for s in seeds if s in base])} ({', '.join(map(str, kept)) or 'none'})"
         )
         out.append(f"| {arm} | {', '.join(map(str, seeds))} | {_censored(steps, budget)} | {ratio} | "
                    f"{rmed:.2f} [{rlo:.2f}, {rhi:.2f}] | {keep} |")  # fmt: skip
     out.append("\nPer seed: steps to pass level 3 / final level-3 win rate\n")
-    arms = sorted(by_arm, key=lambda a: (a == baseline, a))
+    arms = sorted(by_arm, key=lambda a: (a in is_base, a))
     out.append("| seed | " + " | ".join(arms) + " |")
     out.append("|---:|" + "---|" * len(arms))
     for s in sorted({s for g in by_arm.values() for s in g}):
@@ -227,11 +249,11 @@ def claims_table(folders: list[Path], baseline: str = "baseline", levels: tuple[
     the baseline reached, as a fraction of the baseline's steps (seeds where the baseline never passed the levels
     open from the start have none; the arm not reaching that level within its budget is censored: above its bound)."""
     arms = _arms(folders)
-    candidates = [a for a in arms if a == baseline or a.startswith(f"{baseline} @ ")]
+    candidates = [a for a in arms if next(iter(arms[a].values()))["variant"] == baseline]
+    # The reference of the Fig. 9 measure: the baseline of the arm's start at its largest budget.
+    references = _baselines(arms, baseline)
     if not candidates:
         raise SystemExit(f"{[str(f) for f in folders]}: no {baseline!r} runs (arms: {sorted(arms)})")
-    # The reference of the Fig. 9 measure: the baseline at its largest budget (the one that got furthest).
-    reference = max(candidates, key=lambda a: max(int(r["timesteps"]) for r in arms[a].values()))
     order = sorted(arms, key=lambda a: (a in candidates, a))
     out = ["| arm | seeds | budget | " + " | ".join(f"steps to unlock level {k}" for k in levels)
            + " | final performance index | final max level |", "|---|---|---:|" + "---|" * (len(levels) + 2)]  # fmt: skip
@@ -244,12 +266,17 @@ def claims_table(folders: list[Path], baseline: str = "baseline", levels: tuple[
         lmed, llo, lhi = bootstrap_median([group[s]["rows"][-1]["max_level"] for s in seeds])
         out.append(f"| {arm} | {', '.join(map(str, seeds))} | {budget:,} | " + " | ".join(cells)
                    + f" | {pmed:.3f} [{plo:.3f}, {phi:.3f}] | {lmed:.0f} [{llo:.0f}, {lhi:.0f}] |")  # fmt: skip
-    base = arms[reference]
-    out += ["", f"Fig. 9 measure against `{reference}` (per seed: the level, the arm's steps / the baseline's):", "",
-            "| arm | per seed | median [95 % CI] | seeds |", "|---|---|---|---:|"]  # fmt: skip
+    out += ["", "Fig. 9 measure against the baseline of the same start at its largest budget (per seed: the level, the "
+            "arm's steps / the baseline's):", "",
+            "| arm | baseline | per seed | median [95 % CI] | seeds |", "|---|---|---|---|---:|"]  # fmt: skip
     for arm in order:
         if arm in candidates:
             continue
+        reference = references.get(_start(arms[arm]))
+        if reference is None:
+            out.append(f"| {arm} | none of its start | - | - | 0 |")
+            continue
+        base = arms[reference]
         group, per_seed, ratios, bounds = arms[arm], [], [], []
         for s in sorted(set(group) & set(base)):
             top = int(base[s]["rows"][-1]["max_level"])
@@ -276,7 +303,7 @@ def claims_table(folders: list[Path], baseline: str = "baseline", levels: tuple[
                 summary = f"{med:.2f} [{lo:.2f}, " + (f"{hi:.2f}]" if np.isfinite(hi) else "censored]")
         else:
             summary = "-"
-        out.append(f"| {arm} | {'; '.join(per_seed)} | {summary} | {len(ratios)} |")
+        out.append(f"| {arm} | `{reference}` | {'; '.join(per_seed)} | {summary} | {len(ratios)} |")
     return "\n".join(out) + "\n"
 
 
