@@ -10,7 +10,8 @@
 2. the "experts" of every level, evaluated on the same seeded episodes (``--episodes`` per level): the rule guides
    of levels 1-3 and the two RL experts, greedy (``deterministic``, as a guide acts; ``--sampled``: sampled too);
 3. the distilled agent: ``IOBCRecurrentPPO`` (β = 2, decayed linearly to ``--final-beta``, default 0, over its
-   budget) on ``ReLeGSim-Small-v0`` playing levels 1-5 (``--level-probs``), guided through
+   budget or ``--decay-steps``; ``--adaptive``: only while it wins every level at >= 90 % of that level's evaluated
+   expert) on ``ReLeGSim-Small-v0`` playing levels 1-5 (``--level-probs``), guided through
    :class:`sb3_iobc.app.zoo_guides.ReLeGSimGuideTable` by ``{1: move_to_position, 2: move_to_position, 3: flanking,
    4: level4.zip, 5: level5.zip}`` (the expert zips read by the safe loader; they guide with sampled sentences,
    ``--greedy-experts``: their most likely ones); one run per seed, in parallel;
@@ -134,11 +135,15 @@ def distill(
     deadline: float | None = None,
     level3_guide: str = RULE_GUIDES[3],
     final_beta: float = 0.0,
+    decay_steps: int | None = None,
+    guide_win_rates: dict[int, float] | None = None,
 ) -> str:
     """The distilled agent of one seed, guided by the table; writes ``distilled/seed{seed}.zip`` and its JSON.
 
     ``level3_guide``: the rule guide of level 3 in the table (e.g. ``consistent_flanking``). ``final_beta``: β at the
-    end of the budget, reached linearly from 2 (2: constant, the student imitates to the end).
+    end of the decay, reached linearly from 2 (2: constant, the student imitates to the end) over ``decay_steps``
+    (default: the budget). ``guide_win_rates`` (per level, the experts' measured win rates): the ``adaptive``
+    schedule instead, whose decay clock runs only while the student wins every level at >= 90 % of its expert.
 
     ``deadline`` (Unix seconds): stop there if the budget is not spent yet (the JSON records the steps made)."""
     _threads()
@@ -168,7 +173,12 @@ def distill(
     model.learn(
         steps,
         callback=[
-            BetaScheduleCallback(decay_steps=steps, final_beta=final_beta),
+            beta := BetaScheduleCallback(
+                decay_steps=decay_steps or steps,
+                final_beta=final_beta,
+                schedule="adaptive" if guide_win_rates else "linear",
+                guide_win_rates=guide_win_rates or None,
+            ),
             GuideStatsCallback(),
             _progress(f"distilled seed {seed}"),
             stop := _StopAt.make(deadline),
@@ -178,12 +188,16 @@ def distill(
     zip_path.parent.mkdir(parents=True, exist_ok=True)
     model.save(zip_path)
     stats: dict[str, int] = {}
+    matched = beta.state["matched_steps"] if beta.schedule == "adaptive" else None  # steps β decayed over
     for s in env.env_method("guide_stats"):
         for k, v in s.items():
             stats[k] = stats.get(k, 0) + v
     _write(zip_path.with_suffix(".json"), {"seed": seed, "steps": int(model.num_timesteps), "wall_s": round(wall, 1),
                                            "table": {str(k): v for k, v in table.items()}, "level_probs": level_probs,
-                                           "iobc_beta": 2.0, "beta_decay_steps": steps, "beta_decayed_to": final_beta,
+                                           "iobc_beta": 2.0, "beta_decay_steps": decay_steps or steps,
+                                           "beta_decayed_to": final_beta, "beta_schedule": beta.schedule,
+                                           "guide_win_rates": {str(k): v for k, v in (guide_win_rates or {}).items()},
+                                           "matched_steps": matched,
                                            "greedy_experts": greedy_experts,
                                            "stopped_at_deadline": bool(stop.stopped_early),
                                            "final_beta": float(model.iobc_beta),
@@ -289,6 +303,24 @@ def eval_job(
 
 
 # ---------------------------------------------------------------------------------------------- summary
+def _eval_rows(out: Path, kind: str, name: str) -> list[dict[str, Any]]:
+    return json.loads((out / "eval" / f"{kind}_{name}.json").read_text())["rows"]
+
+
+def _rate(rows: list[dict[str, Any]], level: int, greedy: bool) -> float:
+    found = [r["win_rate"] for r in rows if r["level"] == level and r.get("deterministic", True) == greedy]
+    return found[0] if found else float("nan")
+
+
+def reference_rates(out: Path, deterministic: bool, rule_guides: dict[int, str] | None = None) -> dict[int, float]:
+    """Each level's expert win rate, from the expert evaluations: the rule guide's on levels 1-3, the RL expert's
+    in the mode it guides in (``deterministic``: greedy; else sampled) on levels 4-5."""
+    rates = {level: _rate(_eval_rows(out, "rule", f"level{level}"), level, True) for level in (rule_guides or RULE_GUIDES)}
+    for level in EXPERT_LEVELS:
+        rates[level] = _rate(_eval_rows(out, "expert", f"level{level}"), level, deterministic)
+    return rates
+
+
 def summary(out: Path, seeds: list[int], deterministic: bool = False, rule_guides: dict[int, str] | None = None) -> str:
     """The per-level table (markdown): each level's expert, each distilled seed, and their ratio.
 
@@ -296,24 +328,17 @@ def summary(out: Path, seeds: list[int], deterministic: bool = False, rule_guide
     (``deterministic``: greedy; else sampled). The distilled agent is compared in that same mode."""
     mode = "greedy" if deterministic else "sampled"
 
-    def rows(kind: str, name: str) -> list[dict[str, Any]]:
-        return json.loads((out / "eval" / f"{kind}_{name}.json").read_text())["rows"]
-
-    def rate(rs: list[dict[str, Any]], level: int, greedy: bool) -> float:
-        found = [r["win_rate"] for r in rs if r["level"] == level and r.get("deterministic", True) == greedy]
-        return found[0] if found else float("nan")
-
     def both(rs: list[dict[str, Any]], level: int) -> str:
-        return " / ".join("-" if np.isnan(x) else f"{x:.2f}" for x in (rate(rs, level, True), rate(rs, level, False)))
+        return " / ".join("-" if np.isnan(x) else f"{x:.2f}" for x in (_rate(rs, level, True), _rate(rs, level, False)))
 
+    rates = reference_rates(out, deterministic, rule_guides)
     reference: dict[int, tuple[str, str, float]] = {}
     for level, name in (rule_guides or RULE_GUIDES).items():
-        r = rate(rows("rule", f"level{level}"), level, True)
-        reference[level] = (f"rule agent `{name}`", f"{r:.2f}", r)
+        reference[level] = (f"rule agent `{name}`", f"{rates[level]:.2f}", rates[level])
     for level in EXPERT_LEVELS:
-        rs = rows("expert", f"level{level}")
-        reference[level] = (f"RL expert `level{level}.zip`", both(rs, level), rate(rs, level, deterministic))
-    distilled = {s: rows("distilled", f"seed{s}") for s in seeds}
+        reference[level] = (f"RL expert `level{level}.zip`", both(_eval_rows(out, "expert", f"level{level}"), level),
+                            rates[level])  # fmt: skip
+    distilled = {s: _eval_rows(out, "distilled", f"seed{s}") for s in seeds}
     lines = [
         "| level | expert (guide) | expert win rate (greedy / sampled) | "
         + " | ".join(f"distilled seed {s} (greedy / sampled)" for s in seeds)
@@ -323,7 +348,7 @@ def summary(out: Path, seeds: list[int], deterministic: bool = False, rule_guide
     met_all = True
     for level in sorted(reference):
         label, shown, e = reference[level]
-        ratios = [rate(distilled[s], level, deterministic) / e if e > 0 else float("inf") for s in seeds]
+        ratios = [_rate(distilled[s], level, deterministic) / e if e > 0 else float("inf") for s in seeds]
         met = all(r >= 0.9 for r in ratios)
         met_all &= met
         lines.append(
@@ -378,7 +403,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--level3-guide", default=RULE_GUIDES[3],
                         help="the rule guide of level 3 (a guide-table name, e.g. consistent_flanking)")  # fmt: skip
     parser.add_argument("--final-beta", type=float, default=0.0,
-                        help="β at the end of the distillation, from 2 linearly (default 0; 2: constant)")  # fmt: skip
+                        help="β at the end of the decay, from 2 linearly (default 0; 2: constant)")  # fmt: skip
+    parser.add_argument("--decay-steps", type=int, default=None,
+                        help="steps over which β decays (default: the budget); with --adaptive, matched steps")  # fmt: skip
+    parser.add_argument("--adaptive", action="store_true",
+                        help="β's decay clock runs only while the student wins every level at >= 90 %% of its expert "
+                             "(the experts' evaluated win rates; BetaScheduleCallback(schedule='adaptive'))")  # fmt: skip
     parser.add_argument("--stop-after", choices=("experts", "expert-eval", "distill", "eval"), default=None)
     parser.add_argument("--out", default="experiments/out/distill")
     args = parser.parse_args(argv)
@@ -391,27 +421,33 @@ def main(argv: list[str] | None = None) -> int:
     if args.distill_steps >= args.expert_steps * len(EXPERT_LEVELS):
         parser.error("--distill-steps must be smaller than the experts' budget together (the point of the experiment)")
     rule_guides = {**RULE_GUIDES, 3: args.level3_guide}
-    phases: list[tuple[str, list[tuple[Callable[..., str], tuple[Any, ...]]]]] = [
-        ("experts", [(train_expert, (lv, args.expert_steps, args.expert_seed, args.out)) for lv in EXPERT_LEVELS
+
+    def distill_jobs() -> list[tuple[Callable[..., str], tuple[Any, ...]]]:
+        # the adaptive rule's targets are the experts' evaluated win rates: read once the expert-eval phase is done
+        pending = [s for s in args.seeds if not (out / "distilled" / f"seed{s}.zip").exists()]
+        rates = reference_rates(out, args.greedy_experts, rule_guides) if args.adaptive and pending else None
+        return [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
+                           args.level3_guide, args.final_beta, args.decay_steps, rates)) for s in pending]  # fmt: skip
+
+    phases: list[tuple[str, Callable[[], list[tuple[Callable[..., str], tuple[Any, ...]]]]]] = [
+        ("experts", lambda: [(train_expert, (lv, args.expert_steps, args.expert_seed, args.out)) for lv in EXPERT_LEVELS
                      if not (out / "experts" / f"level{lv}.zip").exists()]),
-        ("expert-eval", [(eval_job, ("expert", f"level{lv}", [lv], args.episodes, args.out, "",
+        ("expert-eval", lambda: [(eval_job, ("expert", f"level{lv}", [lv], args.episodes, args.out, "",
                                      args.sampled or args.sampled_only, not args.sampled_only))
                          for lv in EXPERT_LEVELS
                          if not (out / "eval" / f"expert_level{lv}.json").exists()]
                         + [(eval_job, ("rule", f"level{lv}", [lv], args.episodes, args.out, rule_guides[lv], False))
                            for lv in rule_guides
                            if not (out / "eval" / f"rule_level{lv}.json").exists()]),
-        ("distill", [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
-                                args.level3_guide, args.final_beta))
-                     for s in args.seeds
-                     if not (out / "distilled" / f"seed{s}.zip").exists()]),
-        ("eval", [(eval_job, ("distilled", f"seed{s}", [1, 2, 3, 4, 5], args.episodes, args.out, "", True,
+        ("distill", distill_jobs),
+        ("eval", lambda: [(eval_job, ("distilled", f"seed{s}", [1, 2, 3, 4, 5], args.episodes, args.out, "", True,
                               not args.sampled_only))
                   for s in args.seeds
                   if not (out / "eval" / f"distilled_seed{s}.json").exists()]),
     ]  # fmt: skip
-    for name, jobs in phases:
+    for name, make_jobs in phases:
         started = time.perf_counter()
+        jobs = make_jobs()
         _run(jobs, args.workers)
         print(f"phase {name}: {len(jobs)} job(s) in {time.perf_counter() - started:.0f} s", flush=True)
         if args.stop_after == name:
