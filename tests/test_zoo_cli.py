@@ -38,6 +38,27 @@ def test_every_yaml_entry_trains_through_the_zoo(tmp_path: Path, algo: str, env_
     assert _saved_model(tmp_path, algo, env_id).is_file()
 
 
+@pytest.mark.parametrize("stochastic", [False, True])
+def test_stochastic_eval_makes_the_zoo_evaluations_sample(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, stochastic: bool
+) -> None:
+    import rl_zoo3.exp_manager
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    modes: list[bool] = []
+
+    class Recorded(EvalCallback):
+        def __init__(self, *args: object, deterministic: bool = True, **kwargs: object) -> None:
+            modes.append(deterministic)
+            super().__init__(*args, deterministic=deterministic, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(rl_zoo3.exp_manager, "EvalCallback", Recorded)
+    flag = ["--stochastic-eval"] if stochastic else []
+    args = ["--algo", "iobc_ppo", "--env", "CartPole-v1", "-n", "64", "--eval-freq", "32", "--eval-episodes", "1", *flag]
+    assert _train(tmp_path, *args) == 0
+    assert modes == [not stochastic]  # rl_zoo3 alone evaluates CartPole greedily
+
+
 def _events(tmp: Path) -> list:
     from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
 

@@ -9,7 +9,9 @@ sees the arguments:
 * ``--env-package PKG`` (repeatable): import ``PKG`` so it registers its envs, and trust its classes in configs;
 * ``--trust-module PKG`` (repeatable): let configs name classes defined in ``PKG`` (wrappers, callbacks, guides);
 * ``--unsafe-load``: ``-i MODEL.zip`` is loaded with SB3's ``load`` (which unpickles the file) instead of
-  :func:`sb3_iobc.safe_load`: for files you trust only.
+  :func:`sb3_iobc.safe_load`: for files you trust only;
+* ``--stochastic-eval``: the ``--eval-freq`` evaluations and ``-optimize``'s trials sample actions (rl_zoo3 plays
+  the most likely action except on Atari and MiniGrid; on ReLeGSim the token policy mostly wins by sampling).
 
 Under ``torchrun`` (or ``sb3-iobc train --nproc N``) it trains data-parallel: docs/distributed.md.
 
@@ -34,6 +36,7 @@ def own_arguments(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
     parser.add_argument("--env-package", action="append", default=[])
     parser.add_argument("--trust-module", action="append", default=[])
     parser.add_argument("--unsafe-load", action="store_true")
+    parser.add_argument("--stochastic-eval", action="store_true")
     return parser.parse_known_args(list(argv))
 
 
@@ -70,7 +73,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     own, rest = own_arguments(sys.argv[1:] if argv is None else argv)
     try:
         trust_modules(*own.trust_module)
-        register_with_rl_zoo(own.env_package, unsafe_load=own.unsafe_load)
+        register_with_rl_zoo(own.env_package, unsafe_load=own.unsafe_load, stochastic_eval=own.stochastic_eval)
         args = zoo_argv(rest)
     except ConfigError as exc:
         print(f"sb3_iobc.train: error: {exc}", file=sys.stderr)

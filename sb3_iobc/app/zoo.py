@@ -474,7 +474,7 @@ class LiteralStoreDict(argparse.Action):
 
 
 # ---------------------------------------------------------------------------------------------- rl-zoo
-def register_with_rl_zoo(env_packages: Sequence[str] = (), unsafe_load: bool = False) -> None:
+def register_with_rl_zoo(env_packages: Sequence[str] = (), unsafe_load: bool = False, stochastic_eval: bool = False) -> None:
     """Add our algorithm names to rl_zoo3, import the env packages, and make rl_zoo3 check configs, load models
     safely and resume properly.
 
@@ -482,6 +482,8 @@ def register_with_rl_zoo(env_packages: Sequence[str] = (), unsafe_load: bool = F
         their envs on import, like rl-zoo's ``--gym-packages``)
     :param unsafe_load: load ``-i`` and enjoy's models with SB3's ``load`` (unpickles the file) instead of
         :func:`sb3_iobc.safe_load`
+    :param stochastic_eval: the evaluations of ``--eval-freq`` and of ``-optimize``'s trials sample their actions
+        (rl_zoo3 samples only on Atari and MiniGrid and otherwise plays the most likely action)
     """
     import rl_zoo3
     import rl_zoo3.enjoy
@@ -498,6 +500,7 @@ def register_with_rl_zoo(env_packages: Sequence[str] = (), unsafe_load: bool = F
     if distributed.is_distributed():
         ALGOS["ppo_lstm"] = DataParallelRecurrentPPO
     CheckedExperimentManager.unsafe_load = unsafe_load
+    CheckedExperimentManager.stochastic_eval = stochastic_eval
     vars(rl_zoo3.train)["ExperimentManager"] = CheckedExperimentManager
     register_samplers()  # -optimize: our samplers, and a manager (wrapping the one above) that gives trials their β decay
     for module in (rl_zoo3.train, rl_zoo3.enjoy):  # --hyperparams / --env-kwargs: literals, never eval'd
@@ -566,6 +569,12 @@ class CheckedExperimentManager(ExperimentManager):
     ``torchrun`` each rank seeds its own envs and only rank 0 writes anything (docs/distributed.md)."""
 
     unsafe_load = False
+    stochastic_eval = False
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        if self.stochastic_eval:  # a token policy's most likely sentence can lose where its samples win
+            self.deterministic_eval = False
 
     def _load_pretrained_agent(self, hyperparams: dict[str, Any], env: Any) -> Any:
         if self.unsafe_load:
