@@ -295,12 +295,11 @@ def claims_table(folders: list[Path], baseline: str = "baseline", levels: tuple[
                 per_seed.append(f"s{s}: L{top} {mine / theirs:.2f}")
         if ratios:
             med, bound, lo, hi = censored_bootstrap(ratios)
+            ends = ", ".join(f"{x:.2f}" if np.isfinite(x) else "censored" for x in (lo, hi))
             if not np.isfinite(med) or bound:
-                summary = f"> {censored_median(bounds)[0]:.2f} (censored) [{lo:.2f}, " + (
-                    f"{hi:.2f}]" if np.isfinite(hi) else "censored]"
-                )
+                summary = f"> {censored_median(bounds)[0]:.2f} (censored) [{ends}]"
             else:
-                summary = f"{med:.2f} [{lo:.2f}, " + (f"{hi:.2f}]" if np.isfinite(hi) else "censored]")
+                summary = f"{med:.2f} [{ends}]"
         else:
             summary = "-"
         out.append(f"| {arm} | `{reference}` | {'; '.join(per_seed)} | {summary} | {len(ratios)} |")

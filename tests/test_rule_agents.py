@@ -148,7 +148,7 @@ def test_consistent_flanking_guide_by_name_through_the_env() -> None:
     sb3_check_env(env, warn=False)
 
 
-def test_the_consistent_compare_arms_are_iobc_and_adaptive_beta_with_the_consistent_level_3_guide() -> None:
+def test_the_consistent_compare_arms_are_their_originals_with_the_consistent_level_3_guide() -> None:
     from dataclasses import replace
 
     from relegsim_env.env import load_guide
@@ -156,7 +156,8 @@ def test_the_consistent_compare_arms_are_iobc_and_adaptive_beta_with_the_consist
     from rule_agents import ConsistentFlankingAttackAgent
     from sb3_iobc.app.compare.variants import VARIANTS
 
-    for arm, like in (("iobc_consistent", "iobc"), ("adaptive_consistent", "adaptive_beta")):
+    pairs = (("iobc_consistent", "iobc"), ("adaptive_consistent", "adaptive_beta"), ("consistent_short", "decay_short"))
+    for arm, like in pairs:
         guides = dict(VARIANTS[arm].env_kwargs)["guides"]
         assert set(guides) == {3}  # levels 1-2 keep their guides
         assert isinstance(load_guide(guides[3], Language(32, 16)), ConsistentFlankingAttackAgent)

@@ -70,6 +70,9 @@ EXTRA = (
     Variant("iobc_consistent", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", CONSISTENT_GUIDES),),
             paper="IOBC as iobc, with level 3's flanking guide re-issuing its flank order while a unit is off its "
                   "flank course (ConsistentFlankingAttackAgent, not in the paper)"),
+    Variant("consistent_short", "iobc_ppo_lstm", beta=2.0, decay_fraction=0.25, env_kwargs=(("guides", CONSISTENT_GUIDES),),
+            paper="IOBC as iobc_consistent, with β decayed over a quarter of the budget (Fig. 5's short decay; not in "
+                  "the paper)"),
     Variant("adaptive_consistent", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", CONSISTENT_GUIDES),),
             beta_schedule=ADAPTIVE_SCHEDULE,
             paper="IOBC as adaptive_beta, with level 3's consistent flanking guide as in iobc_consistent (not in the "
