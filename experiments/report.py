@@ -211,7 +211,8 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
         steps = [passed(group[s]) for s in seeds]
         med, bound = median_steps(group)
         base_med, base_bound = median_steps(base) if base else (np.inf, True)
-        base_low = base_med if np.isfinite(base_med) else float(budget)  # the baseline's median is at least this
+        base_budget = max((int(r["timesteps"]) for r in base.values()), default=budget)
+        base_low = base_med if np.isfinite(base_med) else float(base_budget)  # the baseline's median is at least this
         if arm in is_base or not base or bound or not np.isfinite(med):
             ratio = "-"  # the arm's own median is unknown (censored)
         else:
