@@ -110,3 +110,31 @@ $PY experiments/distill.py --expert-steps 40000 --distill-steps 20000 --seeds 0 
 mkdir -p experiments/out/distill_eval500 && cp -r experiments/out/distill/{experts,distilled} experiments/out/distill_eval500/
 $PY experiments/distill.py --expert-steps 40000 --distill-steps 20000 --seeds 0 1 2 3 --episodes 500 --sampled-only \
   --workers 2 --out experiments/out/distill_eval500
+# ... and the student's level-4 share raised from 0.25 to 0.35 (level 5's lowered from 0.25 to 0.15), evaluated on the
+# 500 episodes per level (the experts and their 500-episode evaluations copied from experiments/out/distill_eval500).
+mkdir -p experiments/out/distill_level4/eval && cp -r experiments/out/distill_eval500/experts experiments/out/distill_level4/ \
+  && cp experiments/out/distill_eval500/eval/{expert,rule}_* experiments/out/distill_level4/eval/
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 20000 --seeds 0 1 2 3 --episodes 500 --sampled-only \
+  --workers 2 --level-probs 0.1 0.1 0.3 0.35 0.15 --out experiments/out/distill_level4
+# ... the 40 k and the consistent-guide students evaluated again on 500 episodes per level (zips and the experts'
+# 500-episode evaluations copied; level 3's consistent guide evaluated anew)
+for n in 40k consistent; do
+  O=experiments/out/distill_${n}_eval500; mkdir -p $O/eval && cp -r experiments/out/distill_$n/{experts,distilled} $O/
+  cp experiments/out/distill_eval500/eval/expert_* experiments/out/distill_eval500/eval/rule_level{1,2}.json $O/eval/
+done
+cp experiments/out/distill_eval500/eval/rule_level3.json experiments/out/distill_40k_eval500/eval/
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --seeds 0 1 2 3 --episodes 500 --sampled-only \
+  --workers 2 --out experiments/out/distill_40k_eval500
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 20000 --seeds 0 1 2 3 --episodes 500 --sampled-only \
+  --workers 2 --level3-guide consistent_flanking --out experiments/out/distill_consistent_eval500
+# ... and the adaptive hand-over: beta decays (over 10 k matched steps) only while the student wins every level at
+# >= 90 % of its expert's 500-episode rate; 40 k steps (the experts and their evaluations copied as for distill_level4)
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --seeds 0 1 2 3 \
+  --episodes 500 --sampled-only --workers 2 --out experiments/out/distill_adaptive
+# Issue #21 §1-2: the main comparison with the paper's curriculum start (3 open levels), 5 seeds, 80 k steps, and its
+# tables (baseline seeds 0-1 resumed from checkpoints of the same command with --timesteps 120000; the baseline has no
+# budget-dependent schedule).
+$PY -m sb3_iobc.app.compare --timesteps 80000 --seeds 0 1 2 3 4 --workers 2 --variants baseline adaptive_consistent \
+  --initial-levels 3 --checkpoint-every 5000 --out experiments/out/main_start3
+{ $PY experiments/report.py --level3 experiments/out/main_start3; $PY experiments/report.py --claims experiments/out/main_start3; } \
+  > experiments/out/main_start3/tables.md
