@@ -138,3 +138,9 @@ $PY -m sb3_iobc.app.compare --timesteps 80000 --seeds 0 1 2 3 4 --workers 2 --va
   --initial-levels 3 --checkpoint-every 5000 --out experiments/out/main_start3
 { $PY experiments/report.py --level3 experiments/out/main_start3; $PY experiments/report.py --claims experiments/out/main_start3; } \
   > experiments/out/main_start3/tables.md
+# ... and the consistent guide with Fig. 5's short decay (beta over a quarter of the budget), the same start and budget
+$PY -m sb3_iobc.app.compare --timesteps 80000 --seeds 0 1 2 3 4 --workers 2 --variants consistent_short \
+  --initial-levels 3 --checkpoint-every 5000 --out experiments/out/main_start3
+{ $PY experiments/report.py --level3 experiments/out/main_start3; $PY experiments/report.py --claims experiments/out/main_start3; } \
+  > experiments/out/main_start3/tables.md
+$PY experiments/level3_diagnosis.py curves experiments/out/main_start3 --out experiments/out/main_start3
