@@ -150,24 +150,36 @@ def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
     return arms
 
 
-def _baselines(arms: dict[str, dict[int, dict[str, Any]]], baseline: str) -> dict[Any, str]:
-    """Per curriculum start (``initial_levels``, None: the config's), the ``baseline`` arm to compare with: the one
-    with the largest budget (the one that got furthest). Arms are only compared with a baseline of their own start."""
-    found: dict[Any, str] = {}
-    for name, group in arms.items():
-        run = next(iter(group.values()))
-        if run["variant"] != baseline:
-            continue
-        start, other = run.get("initial_levels"), found.get(run.get("initial_levels"))
-        if other is None or max(int(r["timesteps"]) for r in group.values()) > max(
-            int(r["timesteps"]) for r in arms[other].values()
-        ):
-            found[start] = name
-    return found
+def _budget(group: dict[int, dict[str, Any]]) -> int:
+    return max(int(r["timesteps"]) for r in group.values())
 
 
 def _start(group: dict[int, dict[str, Any]]) -> Any:
     return next(iter(group.values())).get("initial_levels")
+
+
+def _baselines(arms: dict[str, dict[int, dict[str, Any]]], baseline: str) -> dict[Any, str]:
+    """Per curriculum start (``initial_levels``, None: the config's), the ``baseline`` arm with the largest budget (the
+    one that got furthest): the Fig. 9 reference. Arms are only compared with a baseline of their own start."""
+    found: dict[Any, str] = {}
+    for name, group in arms.items():
+        if next(iter(group.values()))["variant"] != baseline:
+            continue
+        other = found.get(_start(group))
+        if other is None or _budget(group) > _budget(arms[other]):
+            found[_start(group)] = name
+    return found
+
+
+def _baseline_at_equal_budget(arms: dict[str, dict[int, dict[str, Any]]], arm: str, baseline: str) -> str | None:
+    """The ``baseline`` arm of ``arm``'s start and budget (final win rates compare at equal budget), else the one of
+    its start with the largest budget; None if its start has none."""
+    group = arms[arm]
+    for name, other in arms.items():
+        run = next(iter(other.values()))
+        if run["variant"] == baseline and _start(other) == _start(group) and _budget(other) == _budget(group):
+            return name
+    return _baselines(arms, baseline).get(_start(group))
 
 
 def _reached(run: dict[str, Any], level: int) -> float | None:
@@ -183,8 +195,8 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
     percentile-bootstrap 95 % interval over the seeds; a seed that never passed counts as above the budget.
     """
     by_arm = _arms([folder])
-    baselines = _baselines(by_arm, baseline)
-    if not baselines:
+    is_base = {a for a, g in by_arm.items() if next(iter(g.values()))["variant"] == baseline}
+    if not is_base:
         raise SystemExit(f"{folder}: no {baseline!r} runs to compare with (arms: {sorted(by_arm)})")
 
     def passed(r: dict[str, Any]) -> float | None:
@@ -193,7 +205,6 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
     def final3(r: dict[str, Any]) -> float:
         return float(r["rows"][-1]["win_rates"].get("3", 0.0))
 
-    budget = max(int(r["timesteps"]) for group in by_arm.values() for r in group.values())
     out = [
         "| arm | seeds | steps to pass level 3 (level 4 unlocked), median [95 % CI] | ratio to the baseline's median "
         "| final level-3 win rate, median [95 % CI] | seeds ≥ " + f"{LEVEL3_KEEP} and above the baseline's |",
@@ -203,16 +214,15 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
     def median_steps(group: dict[int, dict[str, Any]]) -> tuple[float, bool]:
         return censored_median([np.inf if passed(r) is None else passed(r) for r in group.values()])
 
-    is_base = set(baselines.values())
     for arm in sorted(by_arm, key=lambda a: (a in is_base, a)):
         group = by_arm[arm]
-        base = by_arm.get(baselines.get(_start(group), ""), {})
+        base_name = None if arm in is_base else _baseline_at_equal_budget(by_arm, arm, baseline)
+        base = by_arm[base_name] if base_name else {}
         seeds = sorted(group)
         steps = [passed(group[s]) for s in seeds]
         med, bound = median_steps(group)
         base_med, base_bound = median_steps(base) if base else (np.inf, True)
-        base_budget = max((int(r["timesteps"]) for r in base.values()), default=budget)
-        base_low = base_med if np.isfinite(base_med) else float(base_budget)  # the baseline's median is at least this
+        base_low = base_med if np.isfinite(base_med) else float(_budget(base) if base else 0)  # a lower bound
         if arm in is_base or not base or bound or not np.isfinite(med):
             ratio = "-"  # the arm's own median is unknown (censored)
         else:
@@ -222,10 +232,12 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
         kept = [s for s in seeds if s in base and final3(group[s]) >= LEVEL3_KEEP and final3(group[s]) > final3(base[s])]
         keep = (
             "-"
-            if arm in is_base or not base
+            if arm in is_base
+            else "no baseline of its start"
+            if not base
             else f"{len(kept)} of {len([s for s in seeds if s in base])} ({', '.join(map(str, kept)) or 'none'})"
         )
-        out.append(f"| {arm} | {', '.join(map(str, seeds))} | {_censored(steps, budget)} | {ratio} | "
+        out.append(f"| {arm} | {', '.join(map(str, seeds))} | {_censored(steps, _budget(group))} | {ratio} | "
                    f"{rmed:.2f} [{rlo:.2f}, {rhi:.2f}] | {keep} |")  # fmt: skip
     out.append("\nPer seed: steps to pass level 3 / final level-3 win rate\n")
     arms = sorted(by_arm, key=lambda a: (a in is_base, a))
