@@ -314,8 +314,14 @@ def _rate(rows: list[dict[str, Any]], level: int, greedy: bool) -> float:
 
 def reference_rates(out: Path, deterministic: bool, rule_guides: dict[int, str] | None = None) -> dict[int, float]:
     """Each level's expert win rate, from the expert evaluations: the rule guide's on levels 1-3, the RL expert's
-    in the mode it guides in (``deterministic``: greedy; else sampled) on levels 4-5."""
-    rates = {level: _rate(_eval_rows(out, "rule", f"level{level}"), level, True) for level in (rule_guides or RULE_GUIDES)}
+    in the mode it guides in (``deterministic``: greedy; else sampled) on levels 4-5. A rule evaluation of another
+    guide than ``rule_guides`` names (a copied file) is an error."""
+    rates = {}
+    for level, agent in (rule_guides or RULE_GUIDES).items():
+        rows = _eval_rows(out, "rule", f"level{level}")
+        if any(r.get("agent", agent) != agent for r in rows):
+            raise SystemExit(f"{out}/eval/rule_level{level}.json evaluates {rows[0].get('agent')!r}, not {agent!r}")
+        rates[level] = _rate(rows, level, True)
     for level in EXPERT_LEVELS:
         rates[level] = _rate(_eval_rows(out, "expert", f"level{level}"), level, deterministic)
     return rates
@@ -418,6 +424,13 @@ def main(argv: list[str] | None = None) -> int:
         hh, mm = (int(x) for x in args.train_until.split(":"))
         now = time.gmtime()
         deadline = time.mktime((now.tm_year, now.tm_mon, now.tm_mday, hh, mm, 0, 0, 0, 0)) - time.timezone
+    if args.decay_steps is not None and args.decay_steps < 1:
+        parser.error(f"--decay-steps must be at least 1, got {args.decay_steps}")
+    if args.adaptive and (args.sampled_only if args.greedy_experts else not (args.sampled or args.sampled_only)):
+        parser.error(
+            "--adaptive paces β by the experts' win rates in the mode they guide in: evaluate it "
+            "(--sampled or --sampled-only; with --greedy-experts, not --sampled-only)"
+        )
     if args.distill_steps >= args.expert_steps * len(EXPERT_LEVELS):
         parser.error("--distill-steps must be smaller than the experts' budget together (the point of the experiment)")
     rule_guides = {**RULE_GUIDES, 3: args.level3_guide}
@@ -426,6 +439,8 @@ def main(argv: list[str] | None = None) -> int:
         # the adaptive rule's targets are the experts' evaluated win rates: read once the expert-eval phase is done
         pending = [s for s in args.seeds if not (out / "distilled" / f"seed{s}.zip").exists()]
         rates = reference_rates(out, args.greedy_experts, rule_guides) if args.adaptive and pending else None
+        if rates and not all(0 < r <= 1 for r in rates.values()):  # nan: that mode was not evaluated
+            raise SystemExit(f"--adaptive needs every expert's win rate in (0, 1], got {rates}")
         return [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
                            args.level3_guide, args.final_beta, args.decay_steps, rates)) for s in pending]  # fmt: skip
 
