@@ -32,7 +32,7 @@ from sb3_iobc.app.tuning import (
     sample_ppo_lstm_params,
     trial_callbacks,
 )
-from sb3_iobc.app.zoo import load_saved_yaml
+from sb3_iobc.app.zoo import CheckedExperimentManager, load_saved_yaml
 from sb3_iobc.callbacks import BetaScheduleCallback
 
 ENV_ID = "ReLeGSim-Small-Level1-v0"
@@ -149,8 +149,22 @@ def test_optimize_end_to_end_with_report(zoo: Any, monkeypatch: pytest.MonkeyPat
         start(self)
 
     monkeypatch.setattr(BetaScheduleCallback, "_on_training_start", spy)
-    code = zoo(["--algo", algo, "--env", ENV_ID, "-optimize", "--n-trials", "2", "--n-timesteps", "500", "--seed", "3", *TINY])
-    assert code == 0
+    import rl_zoo3.exp_manager
+    from rl_zoo3.callbacks import TrialEvalCallback
+
+    modes: list[bool] = []
+
+    class Recorded(TrialEvalCallback):
+        def __init__(self, *args: Any, deterministic: bool = True, **kwargs: Any) -> None:
+            modes.append(deterministic)
+            super().__init__(*args, deterministic=deterministic, **kwargs)
+
+    monkeypatch.setattr(rl_zoo3.exp_manager, "TrialEvalCallback", Recorded)
+    monkeypatch.setattr(CheckedExperimentManager, "stochastic_eval", False)  # restored after the flag sets it
+    stochastic = ["--stochastic-eval"] if algo == "iobc_ppo_lstm" else []  # the trials sample; rl_zoo3's: greedy
+    args = ["-optimize", "--n-trials", "2", "--n-timesteps", "500", "--seed", "3", *stochastic, *TINY]
+    assert zoo(["--algo", algo, "--env", ENV_ID, *args]) == 0
+    assert modes == [not stochastic] * 2
     (report,) = Path("logs", algo).glob("report_*.csv")
     rows = pd.read_csv(report)
     assert len(rows) == 2 and set(rows["state"]) <= {"COMPLETE", "PRUNED"}, rows

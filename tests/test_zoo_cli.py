@@ -12,7 +12,7 @@ from sb3_iobc import IOBCRecurrentPPO
 from sb3_iobc.app.cli import main as cli
 from sb3_iobc.app.enjoy import main as enjoy
 from sb3_iobc.app.train import main as zoo_train
-from sb3_iobc.app.zoo import CONFIG_DIR, ConfigError, load_config, load_saved_yaml
+from sb3_iobc.app.zoo import CONFIG_DIR, CheckedExperimentManager, ConfigError, load_config, load_saved_yaml
 from sb3_iobc.callbacks import beta_at
 
 ENTRIES = [
@@ -53,6 +53,7 @@ def test_stochastic_eval_makes_the_zoo_evaluations_sample(
             super().__init__(*args, deterministic=deterministic, **kwargs)  # type: ignore[arg-type]
 
     monkeypatch.setattr(rl_zoo3.exp_manager, "EvalCallback", Recorded)
+    monkeypatch.setattr(CheckedExperimentManager, "stochastic_eval", False)  # restored after the flag sets it
     flag = ["--stochastic-eval"] if stochastic else []
     args = ["--algo", "iobc_ppo", "--env", "CartPole-v1", "-n", "64", "--eval-freq", "32", "--eval-episodes", "1", *flag]
     assert _train(tmp_path, *args) == 0
