@@ -60,6 +60,15 @@ def test_stochastic_eval_makes_the_zoo_evaluations_sample(
     assert modes == [not stochastic]  # rl_zoo3 alone evaluates CartPole greedily
 
 
+def test_sb3_iobc_train_passes_stochastic_eval_on(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sb3_iobc.app.train
+
+    seen: list[list[str]] = []
+    monkeypatch.setattr(sb3_iobc.app.train, "main", lambda argv: seen.append(list(argv)) or 0)
+    assert cli(["train", "--stochastic-eval", "--no-progress"]) == 0 and cli(["train", "--no-progress"]) == 0
+    assert ["--stochastic-eval" in argv for argv in seen] == [True, False]
+
+
 def _events(tmp: Path) -> list:
     from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
 

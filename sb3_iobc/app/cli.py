@@ -183,6 +183,8 @@ def cmd_train(args: argparse.Namespace, extra: list[str]) -> int:
         argv += ["-i", args.resume]
         if args.unsafe_load:
             argv.append("--unsafe-load")
+    if args.stochastic_eval:
+        argv.append("--stochastic-eval")
     if not args.no_progress:
         argv.append("-P")
     for package in args.env_package:
@@ -452,6 +454,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-folder", default="logs", help="models and zoo logs")
     p.add_argument("--tensorboard-log", default="runs", help="TensorBoard folder")
     p.add_argument("--eval-freq", type=int, default=-1, help="rl-zoo evaluation every N steps (-1: off)")
+    p.add_argument("--stochastic-eval", action="store_true",
+                   help="rl-zoo's evaluations sample (it plays the most likely action outside Atari, MiniGrid)")  # fmt: skip
     p.add_argument("--resume", default=None, help="a saved .zip to continue (steps, β and level continue)")
     p.add_argument("--unsafe-load", action="store_true", help=UNSAFE_HELP)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
