@@ -158,12 +158,16 @@ def _start(group: dict[int, dict[str, Any]]) -> Any:
     return next(iter(group.values())).get("initial_levels")
 
 
+def _variant(group: dict[int, dict[str, Any]]) -> str:
+    return str(next(iter(group.values()))["variant"])
+
+
 def _baselines(arms: dict[str, dict[int, dict[str, Any]]], baseline: str) -> dict[Any, str]:
     """Per curriculum start (``initial_levels``, None: the config's), the ``baseline`` arm with the largest budget (the
     one that got furthest): the Fig. 9 reference. Arms are only compared with a baseline of their own start."""
     found: dict[Any, str] = {}
     for name, group in arms.items():
-        if next(iter(group.values()))["variant"] != baseline:
+        if _variant(group) != baseline:
             continue
         other = found.get(_start(group))
         if other is None or _budget(group) > _budget(arms[other]):
@@ -176,8 +180,7 @@ def _baseline_at_equal_budget(arms: dict[str, dict[int, dict[str, Any]]], arm: s
     its start with the largest budget; None if its start has none."""
     group = arms[arm]
     for name, other in arms.items():
-        run = next(iter(other.values()))
-        if run["variant"] == baseline and _start(other) == _start(group) and _budget(other) == _budget(group):
+        if _variant(other) == baseline and _start(other) == _start(group) and _budget(other) == _budget(group):
             return name
     return _baselines(arms, baseline).get(_start(group))
 
@@ -195,7 +198,7 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
     percentile-bootstrap 95 % interval over the seeds; a seed that never passed counts as above the budget.
     """
     by_arm = _arms([folder])
-    is_base = {a for a, g in by_arm.items() if next(iter(g.values()))["variant"] == baseline}
+    is_base = {a for a, g in by_arm.items() if _variant(g) == baseline}
     if not is_base:
         raise SystemExit(f"{folder}: no {baseline!r} runs to compare with (arms: {sorted(by_arm)})")
 
@@ -262,7 +265,7 @@ def claims_table(folders: list[Path], baseline: str = "baseline", levels: tuple[
     the baseline reached, as a fraction of the baseline's steps (seeds where the baseline never passed the levels
     open from the start have none; the arm not reaching that level within its budget is censored: above its bound)."""
     arms = _arms(folders)
-    candidates = [a for a in arms if next(iter(arms[a].values()))["variant"] == baseline]
+    candidates = [a for a, g in arms.items() if _variant(g) == baseline]
     # The reference of the Fig. 9 measure: the baseline of the arm's start at its largest budget.
     references = _baselines(arms, baseline)
     if not candidates:
@@ -273,7 +276,7 @@ def claims_table(folders: list[Path], baseline: str = "baseline", levels: tuple[
     for arm in order:
         group = arms[arm]
         seeds = sorted(group)
-        budget = max(int(group[s]["timesteps"]) for s in seeds)
+        budget = _budget(group)
         cells = [_censored([_reached(group[s], k) for s in seeds], budget) for k in levels]
         pmed, plo, phi = bootstrap_median([group[s]["rows"][-1]["performance_index"] for s in seeds])
         lmed, llo, lhi = bootstrap_median([group[s]["rows"][-1]["max_level"] for s in seeds])
