@@ -195,6 +195,7 @@ def hyperparameters(spec: RunSpec) -> dict[str, Any]:
                 kwargs["decay_steps"] = decay_steps(variant.decay_fraction, spec.timesteps)
         if issubclass(cls, CurriculumCallback):
             has_curriculum = True
+            kwargs = {**kwargs, **dict(variant.curriculum)}  # the arm's own curriculum arguments over the config's
             if spec.initial_levels is not None:
                 kwargs = {**kwargs, "initial_levels": spec.initial_levels}
         callbacks.append({name: kwargs})

@@ -22,6 +22,7 @@ class Variant:
     :param paper: what it stands for in the paper
     :param env_kwargs: extra env arguments (e.g. other guides)
     :param beta_schedule: ``BetaScheduleCallback`` arguments of the arm, over the config's (e.g. another schedule)
+    :param curriculum: ``CurriculumCallback`` arguments of the arm, over the config's (e.g. ``guided_share``)
     """
 
     name: str
@@ -31,6 +32,7 @@ class Variant:
     paper: str = ""
     env_kwargs: tuple[tuple[str, Any], ...] = ()
     beta_schedule: tuple[tuple[str, Any], ...] = ()
+    curriculum: tuple[tuple[str, Any], ...] = ()
 
 
 MAIN = (
@@ -73,6 +75,10 @@ EXTRA = (
     Variant("consistent_short", "iobc_ppo_lstm", beta=2.0, decay_fraction=0.25, env_kwargs=(("guides", CONSISTENT_GUIDES),),
             paper="IOBC as iobc_consistent, with β decayed over a quarter of the budget (Fig. 5's short decay; not in "
                   "the paper)"),
+    Variant("consistent_short_share", "iobc_ppo_lstm", beta=2.0, decay_fraction=0.25,
+            env_kwargs=(("guides", CONSISTENT_GUIDES),), curriculum=(("guided_share", 0.7),),
+            paper="IOBC as consistent_short, with the guided levels 1-3 kept at 70 % of the episodes once unguided "
+                  "levels open (level 3 at 35 % instead of 30 % / 20 %; not in the paper)"),
     Variant("adaptive_consistent", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", CONSISTENT_GUIDES),),
             beta_schedule=ADAPTIVE_SCHEDULE,
             paper="IOBC as adaptive_beta, with level 3's consistent flanking guide as in iobc_consistent (not in the "
