@@ -11,10 +11,11 @@
    of levels 1-3 and the two RL experts, greedy (``deterministic``, as a guide acts; ``--sampled``: sampled too);
 3. the distilled agent: ``IOBCRecurrentPPO`` (β = 2, decayed linearly to ``--final-beta``, default 0, over its
    budget or ``--decay-steps``; ``--adaptive``: only while it wins every level at >= 90 % of that level's evaluated
-   expert) on ``ReLeGSim-Small-v0`` playing levels 1-5 (``--level-probs``), guided through
-   :class:`sb3_iobc.app.zoo_guides.ReLeGSimGuideTable` by ``{1: move_to_position, 2: move_to_position, 3: flanking,
-   4: level4.zip, 5: level5.zip}`` (the expert zips read by the safe loader; they guide with sampled sentences,
-   ``--greedy-experts``: their most likely ones); one run per seed, in parallel;
+   expert; ``--per-level``: each level's β only while it wins that level at >= 90 %) on ``ReLeGSim-Small-v0``
+   playing levels 1-5 (``--level-probs``), guided through :class:`sb3_iobc.app.zoo_guides.ReLeGSimGuideTable` by
+   ``{1: move_to_position, 2: move_to_position, 3: flanking, 4: level4.zip, 5: level5.zip}`` (the expert zips read
+   by the safe loader; they guide with sampled sentences, ``--greedy-experts``: their most likely ones); one run per
+   seed, in parallel;
 4. each distilled agent, evaluated per level on the same episodes (greedy and sampled), and the summary: its win
    rate over the expert's per level (in the mode the experts guided in), against the target of 90 %.
 
@@ -137,13 +138,16 @@ def distill(
     final_beta: float = 0.0,
     decay_steps: int | None = None,
     guide_win_rates: dict[int, float] | None = None,
+    per_level: bool = False,
 ) -> str:
     """The distilled agent of one seed, guided by the table; writes ``distilled/seed{seed}.zip`` and its JSON.
 
     ``level3_guide``: the rule guide of level 3 in the table (e.g. ``consistent_flanking``). ``final_beta``: β at the
     end of the decay, reached linearly from 2 (2: constant, the student imitates to the end) over ``decay_steps``
     (default: the budget). ``guide_win_rates`` (per level, the experts' measured win rates): the ``adaptive``
-    schedule instead, whose decay clock runs only while the student wins every level at >= 90 % of its expert.
+    schedule instead, whose decay clock runs only while the student wins every level at >= 90 % of its expert;
+    ``per_level``: one clock per level besides (``BetaScheduleCallback(per_level=True)``), so each level's β falls
+    while the student matches that level's expert, whatever the other levels do.
 
     ``deadline`` (Unix seconds): stop there if the budget is not spent yet (the JSON records the steps made)."""
     _threads()
@@ -178,6 +182,7 @@ def distill(
                 final_beta=final_beta,
                 schedule="adaptive" if guide_win_rates else "linear",
                 guide_win_rates=guide_win_rates or None,
+                per_level=per_level,
             ),
             GuideStatsCallback(),
             _progress(f"distilled seed {seed}"),
@@ -189,6 +194,7 @@ def distill(
     model.save(zip_path)
     stats: dict[str, int] = {}
     matched = beta.state["matched_steps"] if beta.schedule == "adaptive" else None  # steps β decayed over
+    level_matched = beta.state.get("level_matched_steps") if per_level else None  # per level, with --per-level
     for s in env.env_method("guide_stats"):
         for k, v in s.items():
             stats[k] = stats.get(k, 0) + v
@@ -197,7 +203,9 @@ def distill(
                                            "iobc_beta": 2.0, "beta_decay_steps": decay_steps or steps,
                                            "beta_decayed_to": final_beta, "beta_schedule": beta.schedule,
                                            "guide_win_rates": {str(k): v for k, v in (guide_win_rates or {}).items()},
-                                           "matched_steps": matched,
+                                           "matched_steps": matched, "per_level": per_level,
+                                           "level_matched_steps": level_matched,
+                                           "final_level_beta": {str(k): v for k, v in (model._level_beta()).items()},
                                            "greedy_experts": greedy_experts,
                                            "stopped_at_deadline": bool(stop.stopped_early),
                                            "final_beta": float(model.iobc_beta),
@@ -415,6 +423,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--adaptive", action="store_true",
                         help="β's decay clock runs only while the student wins every level at >= 90 %% of its expert "
                              "(the experts' evaluated win rates; BetaScheduleCallback(schedule='adaptive'))")  # fmt: skip
+    parser.add_argument("--per-level", action="store_true",
+                        help="with --adaptive: one β per level, falling while the student matches that level's expert "
+                             "(BetaScheduleCallback(per_level=True))")  # fmt: skip
     parser.add_argument("--stop-after", choices=("experts", "expert-eval", "distill", "eval"), default=None)
     parser.add_argument("--out", default="experiments/out/distill")
     args = parser.parse_args(argv)
@@ -424,6 +435,8 @@ def main(argv: list[str] | None = None) -> int:
         hh, mm = (int(x) for x in args.train_until.split(":"))
         now = time.gmtime()
         deadline = time.mktime((now.tm_year, now.tm_mon, now.tm_mday, hh, mm, 0, 0, 0, 0)) - time.timezone
+    if args.per_level and not args.adaptive:
+        parser.error("--per-level gives each level its own adaptive clock: it needs --adaptive")
     if args.decay_steps is not None and args.decay_steps < 1:
         parser.error(f"--decay-steps must be at least 1, got {args.decay_steps}")
     if args.adaptive and (args.sampled_only if args.greedy_experts else not (args.sampled or args.sampled_only)):
@@ -442,7 +455,8 @@ def main(argv: list[str] | None = None) -> int:
         if rates and not all(0 < r <= 1 for r in rates.values()):  # nan: that mode was not evaluated
             raise SystemExit(f"--adaptive needs every expert's win rate in (0, 1], got {rates}")
         return [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
-                           args.level3_guide, args.final_beta, args.decay_steps, rates)) for s in pending]  # fmt: skip
+                           args.level3_guide, args.final_beta, args.decay_steps, rates, args.per_level))
+                for s in pending]  # fmt: skip
 
     phases: list[tuple[str, Callable[[], list[tuple[Callable[..., str], tuple[Any, ...]]]]]] = [
         ("experts", lambda: [(train_expert, (lv, args.expert_steps, args.expert_seed, args.out)) for lv in EXPERT_LEVELS

@@ -76,6 +76,19 @@ def guide_match(
     return matched and bool(ratios), ratios
 
 
+def level_match(
+    windows: Mapping[int, Sequence[float]], guide_win_rates: Mapping[int, float], match_ratio: float, min_episodes: int
+) -> dict[int, bool]:
+    """Per watched level, whether the agent matches that level's guide (the per-level clocks of the ``adaptive``
+    schedule): at least ``min_episodes`` outcomes in its window whose mean reaches ``match_ratio`` times the guide's
+    rate. A level never played does not match (it keeps its guidance until the agent has shown it)."""
+    return {
+        level: len(windows.get(level) or ()) >= min_episodes
+        and float(np.mean(windows[level])) / rate >= match_ratio - 1e-12  # the tolerance of guide_match
+        for level, rate in sorted(guide_win_rates.items())
+    }
+
+
 def _check_guide_win_rates(guide_win_rates: Any) -> dict[int, float]:
     """``guide_win_rates`` as ``{level: rate}`` (YAML and JSON may give the levels as strings), or a ValueError."""
     if not isinstance(guide_win_rates, Mapping) or not guide_win_rates:
@@ -139,10 +152,18 @@ class BetaScheduleCallback(BaseCallback):
     check and the windows) is saved with the model. Data parallel: each rank keeps the rollout's outcomes and at its
     end every rank records every rank's, in the same order, so β is the same on all ranks.
 
+    **Per level** (``schedule="adaptive", per_level=True``): besides the rule above, each watched level has a clock
+    of its own that runs only while the agent matches THAT level's guide (its window holds ``min_episodes`` outcomes
+    whose mean reaches ``match_ratio`` times the level's rate), and the model's ``iobc_level_beta[level]`` follows
+    it: a level hands over as soon as the agent has caught up with its guide, whatever the other levels do, and a
+    level the agent still loses keeps its guidance. The steps of levels that are not watched keep ``iobc_beta``,
+    the all-levels rule. Use it where the guides of different levels are learnt at different speeds (one agent
+    distilled from per-level experts: docs/results.md).
+
     TensorBoard, adaptive only (``iobc/adaptive/``): ``matched`` (1 when the agent matched the guides at this
     rollout's end, so β fell unless already at ``final_beta``), ``matched_steps``, and per counted guided level
-    ``win_rate_ratio/level_K`` (the agent's windowed win rate over the guide's); ``iobc/beta`` is recorded by the
-    model.
+    ``win_rate_ratio/level_K`` (the agent's windowed win rate over the guide's), per level with ``per_level``
+    ``matched_steps/level_K``; ``iobc/beta`` (and ``iobc/beta_level_K``) are recorded by the model.
 
     :param decay_steps: environment steps (summed over envs) over which β reaches ``final_beta``; with ``adaptive``,
         steps during which the agent matched the guides
@@ -156,6 +177,8 @@ class BetaScheduleCallback(BaseCallback):
     :param min_episodes: ``adaptive``: outcomes a level needs in its window before it can match
     :param level_key: ``adaptive``: info key of the episode's level
     :param success_key: ``adaptive``: info key of the episode's outcome
+    :param per_level: ``adaptive`` only: also one β per watched level, from that level's own matched steps
+        (``model.iobc_level_beta``)
     :param verbose: 1 prints when an adaptive β starts to fall and when it reaches ``final_beta``
     """
 
@@ -171,6 +194,7 @@ class BetaScheduleCallback(BaseCallback):
         min_episodes: int = 20,
         level_key: str = "level",
         success_key: str = "is_success",
+        per_level: bool = False,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
@@ -189,6 +213,8 @@ class BetaScheduleCallback(BaseCallback):
             raise ValueError(f"guide_win_rates is used by schedule='adaptive' only, and schedule is {schedule!r}")
         else:
             self.guide_win_rates = {}
+        if per_level and schedule != "adaptive":
+            raise ValueError(f"per_level=True needs schedule='adaptive' (one clock per level), got schedule={schedule!r}")
         if isinstance(match_ratio, bool) or not isinstance(match_ratio, int | float) or not 0.0 < match_ratio <= 1.0:
             raise ValueError(f"match_ratio must be in (0, 1], got {match_ratio!r}")
         if not isinstance(window, int) or not isinstance(min_episodes, int) or window < 1 or not 1 <= min_episodes <= window:
@@ -204,6 +230,7 @@ class BetaScheduleCallback(BaseCallback):
         self.min_episodes = min_episodes
         self.level_key = level_key
         self.success_key = success_key
+        self.per_level = bool(per_level)
         # adaptive: this rollout's finished episodes on watched levels, (step, env, level, won), recorded at its end
         self._pending: list[tuple[int, int, int, bool]] = []
 
@@ -219,6 +246,15 @@ class BetaScheduleCallback(BaseCallback):
                 "checked_at": int(self.model.num_timesteps),
                 "windows": {},
             }
+        if self.per_level:
+            if not hasattr(self.model, "iobc_level_beta"):
+                raise TypeError(
+                    f"BetaScheduleCallback(per_level=True) needs a model with per-level β (iobc_level_beta), got "
+                    f"{type(self.model).__name__}"
+                )
+            steps = self.state.setdefault("level_matched_steps", {})  # a model saved without it starts at 0
+            for level in self.guide_win_rates:
+                steps.setdefault(str(level), 0)
         self._pending = []
 
     @property
@@ -236,12 +272,26 @@ class BetaScheduleCallback(BaseCallback):
         step = int(self.state["matched_steps"]) if self.schedule == "adaptive" else self.model.num_timesteps
         return beta_at(step, self._initial(), self.final_beta, self.decay_steps, self.schedule)
 
+    def current_level_beta(self) -> dict[int, float]:
+        """``per_level``: β of each watched level, from that level's matched steps."""
+        steps = self.state["level_matched_steps"]
+        initial = self._initial()
+        return {
+            level: beta_at(int(steps[str(level)]), initial, self.final_beta, self.decay_steps, self.schedule)
+            for level in sorted(self.guide_win_rates)
+        }
+
+    def _apply(self) -> None:
+        self.model.iobc_beta = self.current_beta()  # type: ignore[attr-defined]
+        if self.per_level:
+            self.model.iobc_level_beta = self.current_level_beta()  # type: ignore[attr-defined]
+
     def windows(self) -> dict[int, list[float]]:
         """``adaptive``: the agent's recent outcomes per watched level (oldest first)."""
         return {int(k): v for k, v in self.state["windows"].items()}
 
     def _on_training_start(self) -> None:
-        self.model.iobc_beta = self.current_beta()  # type: ignore[attr-defined]
+        self._apply()
 
     def _on_step(self) -> bool:
         if self.schedule != "adaptive":
@@ -254,7 +304,7 @@ class BetaScheduleCallback(BaseCallback):
     def _on_rollout_end(self) -> None:
         if self.schedule == "adaptive":
             self._check_guide_match()
-        self.model.iobc_beta = self.current_beta()  # type: ignore[attr-defined]
+        self._apply()
 
     def _check_guide_match(self) -> None:
         """Record every rank's episodes of this rollout (by step, then rank, then env: the same order on every rank),
@@ -269,8 +319,16 @@ class BetaScheduleCallback(BaseCallback):
         matched, ratios = guide_match(self.windows(), self.guide_win_rates, self.match_ratio, self.min_episodes)
         now = int(self.model.num_timesteps)  # global in a data-parallel run, complete at the rollout's end
         before = self.current_beta()
+        elapsed = max(0, now - int(state["checked_at"]))
         if matched:
-            state["matched_steps"] = int(state["matched_steps"]) + max(0, now - int(state["checked_at"]))
+            state["matched_steps"] = int(state["matched_steps"]) + elapsed
+        if self.per_level:
+            verdicts = level_match(self.windows(), self.guide_win_rates, self.match_ratio, self.min_episodes)
+            for level, level_matched in verdicts.items():
+                key = str(level)
+                if level_matched:
+                    state["level_matched_steps"][key] = int(state["level_matched_steps"][key]) + elapsed
+                self.logger.record(f"iobc/adaptive/matched_steps/level_{level}", int(state["level_matched_steps"][key]))
         state["checked_at"] = now
         self.logger.record("iobc/adaptive/matched", float(matched))
         self.logger.record("iobc/adaptive/matched_steps", int(state["matched_steps"]))
@@ -558,7 +616,7 @@ class CurriculumCallback(BaseCallback):
         actions = self.locals.get("actions")
         if last is None or actions is None:
             return
-        guides, flags = last
+        guides, flags = last[0], last[1]
         n = len(flags)
         acts = np.asarray(actions, dtype=np.float64).reshape(n, -1)
         if acts.shape[1] != guides.shape[1]:

@@ -9,8 +9,9 @@ each minibatch's guides are answered by :meth:`_FeedForwardGuideMixin.current_gu
 
 Differences of the recurrent ones from sb3-contrib's ``RecurrentRolloutBuffer`` / ``RecurrentDictRolloutBuffer``:
 
-* each step stores ``guide_actions`` (the guide's action for the observation of that step) and ``has_guide``;
-  minibatches return them padded and masked exactly like the actions;
+* each step stores ``guide_actions`` (the guide's action for the observation of that step), ``has_guide`` and
+  ``guide_levels`` (the level the step was played on, 0 if unknown), and, set before every update from the
+  model's per-level β, ``guide_betas``; minibatches return them padded and masked exactly like the actions;
 * sequences are padded with one vectorized gather instead of a Python loop over sequences;
 * observations keep their space's dtype (as SB3 >= 2.x does): uint8 images stay uint8 until the policy
   normalizes them, minibatch by minibatch.
@@ -34,11 +35,13 @@ from stable_baselines3.common.type_aliases import TensorDict
 from stable_baselines3.common.vec_env import VecNormalize
 
 _LSTM_TENSORS = ("hidden_states_pi", "cell_states_pi", "hidden_states_vf", "cell_states_vf")
-_FLAT_TENSORS = ("actions", "values", "log_probs", "advantages", "returns", "episode_starts", "guide_actions", "has_guide")
+_FLAT_TENSORS = (
+    "actions", "values", "log_probs", "advantages", "returns", "episode_starts", "guide_actions", "has_guide", "guide_betas"
+)  # fmt: skip
 
 
 class IOBCRecurrentRolloutBufferSamples(NamedTuple):
-    """A padded recurrent minibatch; ``guide_actions``/``has_guide`` are aligned with ``actions``/``mask``."""
+    """A padded recurrent minibatch; ``guide_actions``/``has_guide``/``guide_betas`` are aligned with ``actions``/``mask``."""
 
     observations: th.Tensor | TensorDict
     actions: th.Tensor
@@ -51,6 +54,8 @@ class IOBCRecurrentRolloutBufferSamples(NamedTuple):
     mask: th.Tensor
     guide_actions: th.Tensor
     has_guide: th.Tensor
+    guide_betas: th.Tensor
+    """β of each step's guide term (:meth:`_GuideStorageMixin.set_guide_betas`; 0 where there is no guide)"""
 
 
 def sequence_index(episode_starts: np.ndarray, env_change: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -70,7 +75,7 @@ def sequence_index(episode_starts: np.ndarray, env_change: np.ndarray) -> tuple[
 
 
 class _GuideStorageMixin:
-    """The guide of every stored step (``guide_actions``, ``has_guide``), shared by every IOBC buffer."""
+    """The guide of every stored step (``guide_actions``, ``has_guide``, ``guide_levels``), shared by every IOBC buffer."""
 
     buffer_size: int
     n_envs: int
@@ -93,11 +98,26 @@ class _GuideStorageMixin:
     def _reset_guides(self) -> None:
         self.guide_actions: np.ndarray = np.zeros((self.buffer_size, self.n_envs, self.action_dim), dtype=np.float32)
         self.has_guide: np.ndarray = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
-        self._staged: tuple[np.ndarray, np.ndarray] | None = None
+        self.guide_levels: np.ndarray = np.zeros((self.buffer_size, self.n_envs), dtype=np.int64)
+        self.guide_betas: np.ndarray = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
+        self._staged: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
 
-    def stage_guide(self, guide_actions: np.ndarray, has_guide: np.ndarray) -> None:
-        """The guide of the observation that the next :meth:`add` stores (set by the algorithm each step)."""
-        self._staged = (guide_actions, has_guide)
+    def stage_guide(self, guide_actions: np.ndarray, has_guide: np.ndarray, levels: np.ndarray | None = None) -> None:
+        """The guide of the observation that the next :meth:`add` stores (set by the algorithm each step), and the
+        level that observation was played on (0, or ``None`` for all, where unknown)."""
+        self._staged = (guide_actions, has_guide, levels)
+
+    def set_guide_betas(self, beta: float, level_beta: dict[int, float] | None = None) -> None:
+        """Each stored step's β before an update: ``level_beta[level]`` for a step whose level has an entry, ``beta``
+        for the others, 0 where the step has no guide. Call it before :meth:`get` (it writes the unflattened array)."""
+        d = self.__dict__
+        if d["has_guide"].shape != d["guide_levels"].shape:
+            raise RuntimeError("IOBC rollout buffer: set_guide_betas() after get(); call it before training")
+        betas = np.full(d["has_guide"].shape, beta, dtype=np.float32)
+        for level, value in (level_beta or {}).items():
+            betas[d["guide_levels"] == level] = value
+        betas[d["has_guide"] <= 0] = 0.0
+        self.guide_betas = betas
 
     def _store_guide(self) -> None:
         if self._staged is None:
@@ -105,9 +125,10 @@ class _GuideStorageMixin:
                 "IOBC rollout buffer: add() without a staged guide action. The algorithm stages the guide of each "
                 "observation in _update_info_buffer(); if this fires, the parent's collect_rollouts changed its order."
             )
-        guide, flag = self._staged
+        guide, flag, levels = self._staged
         self.guide_actions[self.pos] = guide.reshape(self.n_envs, self.action_dim)
         self.has_guide[self.pos] = flag
+        self.guide_levels[self.pos] = 0 if levels is None else levels
         self._staged = None
 
     def guide_statistics(self) -> dict[str, float]:
@@ -193,6 +214,7 @@ class _IOBCBufferMixin(_GuideStorageMixin):
             mask=th.as_tensor(valid.reshape(-1).astype(np.float32), device=self.device),
             guide_actions=gather(d["guide_actions"]),
             has_guide=gather(d["has_guide"]).flatten(),
+            guide_betas=gather(d["guide_betas"]).flatten(),
         )
 
 
@@ -210,6 +232,8 @@ class GuideBatch(NamedTuple):
 
     guide_actions: th.Tensor
     has_guide: th.Tensor
+    guide_betas: th.Tensor
+    """β of each row's guide term (:meth:`_GuideStorageMixin.set_guide_betas`)"""
     indices: np.ndarray
     """the minibatch's rows of the flattened buffer"""
 
@@ -228,6 +252,7 @@ class _FeedForwardGuideMixin(_GuideStorageMixin):
         if not self._guides_flat:  # the parent's get has just flattened its own arrays in (env, step) order
             self.guide_actions = self.swap_and_flatten(self.guide_actions)
             self.has_guide = self.swap_and_flatten(self.has_guide).reshape(-1)
+            self.guide_betas = self.swap_and_flatten(self.guide_betas).reshape(-1)
             self._guides_flat = True
         self._last_batch = (samples.observations, batch_inds)
         return samples
@@ -246,6 +271,7 @@ class _FeedForwardGuideMixin(_GuideStorageMixin):
         return GuideBatch(
             guide_actions=th.as_tensor(self.guide_actions[inds], device=self.device),
             has_guide=th.as_tensor(self.has_guide[inds], device=self.device),
+            guide_betas=th.as_tensor(self.guide_betas[inds], device=self.device),
             indices=inds,
         )
 

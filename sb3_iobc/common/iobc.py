@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import warnings
 from collections import defaultdict
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import numpy as np
@@ -58,6 +58,27 @@ from sb3_iobc.common.safe_load import MANIFEST_FIELD, build_manifest
 from sb3_iobc.common.tokens import IMPOSSIBLE_LOG_PROB
 
 
+def check_level_beta(level_beta: Any) -> dict[int, float] | None:
+    """``iobc_level_beta`` as ``{level: β}`` with integer levels and finite β >= 0 (``None`` stays ``None``), or a
+    ValueError that names the bad entry. Levels may be strings of integers (YAML, JSON, a saved model)."""
+    if level_beta is None:
+        return None
+    if not isinstance(level_beta, Mapping):
+        raise ValueError(f"iobc_level_beta must be a mapping {{level: beta}}, got {level_beta!r}")
+    checked: dict[int, float] = {}
+    for level, beta in level_beta.items():
+        try:
+            key = int(level)
+        except (TypeError, ValueError):
+            key = -1
+        if key < 0 or isinstance(level, bool | float):
+            raise ValueError(f"iobc_level_beta: levels must be integers >= 0, got {level!r}")
+        if isinstance(beta, bool) or not isinstance(beta, int | float) or not np.isfinite(beta) or beta < 0:
+            raise ValueError(f"iobc_level_beta[{level!r}] must be a finite number >= 0, got {beta!r}")
+        checked[key] = float(beta)
+    return checked
+
+
 class IOBCMixin:
     """The guide channel and the ``iobc/*`` records, mixed in before an SB3 on-policy algorithm.
 
@@ -65,6 +86,10 @@ class IOBCMixin:
         :class:`~sb3_iobc.callbacks.BetaScheduleCallback` decays it; without one it stays constant. 0 trains
         exactly like the parent algorithm.
     :param guide_key: the info key that carries the guide's action for the observation returned with it
+    :param iobc_level_beta: per-level β, ``{level: β}``, for the steps played on those levels (read from
+        ``info[guide_level_key]``); the other guided steps take ``iobc_beta``. ``None`` (default): one β for all.
+        ``BetaScheduleCallback(schedule="adaptive", per_level=True)`` sets it before every update.
+    :param guide_level_key: the info key of the level an observation belongs to (for ``iobc_level_beta``)
     :param demonstrations: recorded episodes (:class:`~sb3_iobc.common.demonstrations.Demonstrations`) whose actions
         are cloned beside the guide's, or ``None``. Checked against the env's spaces here; not saved with the model
         (pass it to ``load`` again, or call :meth:`set_demonstrations`).
@@ -103,6 +128,8 @@ class IOBCMixin:
         *args: Any,
         iobc_beta: float = 2.0,
         guide_key: str = "guide_action",
+        iobc_level_beta: Mapping[int, float] | None = None,
+        guide_level_key: str = "level",
         demonstrations: Demonstrations | None = None,
         demo_beta: float = 1.0,
         demo_beta_schedule: str = "constant",
@@ -128,6 +155,8 @@ class IOBCMixin:
         self.iobc_beta = float(iobc_beta)
         self.iobc_beta_initial = float(iobc_beta)
         self.guide_key = guide_key
+        self.iobc_level_beta = check_level_beta(iobc_level_beta)
+        self.guide_level_key = guide_level_key
         self.demo_beta = float(demo_beta)
         self.demo_beta_initial = float(demo_beta)
         self.demo_beta_schedule = demo_beta_schedule
@@ -138,7 +167,7 @@ class IOBCMixin:
         self.demonstrations: Demonstrations | None = None
         self._demo_sampler: DemonstrationSampler | None = None
         self._demo_source: Demonstrations | None = None  # the dataset the sampler was built from (checked copy inside)
-        self._last_guide: tuple[np.ndarray, np.ndarray] | None = None
+        self._last_guide: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._invalid_guides = 0
         self._guide_arrival_checked = False
         self._other_ranks_envs = 0  # data parallel: env steps the other ranks add per step (docs/distributed.md)
@@ -188,8 +217,9 @@ class IOBCMixin:
         self.rollout_buffer.stage_guide(*self._last_guide)
         self._last_guide = self._guides_from_infos(infos, dones)
 
-    def _guides_from_infos(self, infos: Any, dones: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Guide actions for the observations the VecEnv just returned.
+    def _guides_from_infos(self, infos: Any, dones: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Guide actions, has-guide flags and levels (0 where the info names none) for the observations the VecEnv
+        just returned.
 
         After an auto-reset the observation is the new episode's first one, so its guide is in the reset info
         of the BASE VecEnv (wrappers such as VecMonitor/VecNormalize keep stale ``reset_infos`` of their own).
@@ -199,19 +229,36 @@ class IOBCMixin:
         action_dim = self.rollout_buffer.action_dim
         guides = np.zeros((n, action_dim), dtype=np.float32)
         flags = np.zeros(n, dtype=np.float32)
+        levels = np.zeros(n, dtype=np.int64)
         reset_infos = self.env.unwrapped.reset_infos
         for i in range(n):
             info = reset_infos[i] if dones[i] else infos[i]
             raw = info.get(self.guide_key) if isinstance(info, dict) else None
             if raw is None:
                 continue
+            level = info.get(self.guide_level_key)
+            if isinstance(level, int | np.integer) and not isinstance(level, bool):
+                levels[i] = level
             action = self._check_guide(raw)
             if action is None:
                 self._invalid_guides += 1
                 continue
             guides[i] = action
             flags[i] = 1.0
-        return guides, flags
+        return guides, flags, levels
+
+    # ------------------------------------------------------------------ per-level β
+    def _level_beta(self) -> dict[int, float]:
+        """``iobc_level_beta`` with integer levels (a saved model's JSON gives them as strings)."""
+        return check_level_beta(self.iobc_level_beta) or {}
+
+    def _max_guide_beta(self) -> float:
+        """The largest β any guided step can have: the guide term is evaluated only when it is above 0."""
+        return max([float(self.iobc_beta), *self._level_beta().values()])
+
+    def _prepare_guide_betas(self) -> None:
+        """Write each stored step's β into the rollout buffer (per level, see ``iobc_level_beta``) before its update."""
+        self.rollout_buffer.set_guide_betas(float(self.iobc_beta), self._level_beta())
 
     def _check_guide(self, raw: Any) -> np.ndarray | None:
         """The guide action as a flat float array of the action space, or ``None`` when it does not belong to it
@@ -348,7 +395,7 @@ class IOBCMixin:
         if self._guide_arrival_checked:
             return
         self._guide_arrival_checked = True
-        if self.iobc_beta > 0 and guide_stats["guided_fraction"] == 0.0:
+        if self._max_guide_beta() > 0 and guide_stats["guided_fraction"] == 0.0:
             invalid = (
                 f" ({self._invalid_guides} guide actions outside the action space were skipped)"
                 if self._invalid_guides
@@ -371,6 +418,8 @@ class IOBCMixin:
     def _record_iobc(self, logs: dict[str, list[float]], guide_stats: dict[str, float], impossible: float) -> None:
         """TensorBoard scalars under ``iobc/`` (names documented in docs/tensorboard.md)."""
         self.logger.record("iobc/beta", self.iobc_beta)
+        for level, beta in sorted(self._level_beta().items()):
+            self.logger.record(f"iobc/beta_level_{level}", beta)
         self.logger.record("iobc/guided_fraction", guide_stats["guided_fraction"])
         if np.isfinite(guide_stats["guide_agreement"]):
             self.logger.record("iobc/guide_agreement", guide_stats["guide_agreement"])
@@ -451,11 +500,16 @@ class FeedForwardIOBCMixin(IOBCMixin):
         demonstrations at β_demo > 0 ``β_demo·mean(-log π(a_demo|s_demo))`` over a demonstration minibatch."""
         guide_stats = self.rollout_buffer.guide_statistics()
         logs: dict[str, list[float]] = defaultdict(list)
-        beta = float(self.iobc_beta)
+        beta = self._max_guide_beta()
+        per_level = bool(self._level_beta())
+        if per_level:
+            self._prepare_guide_betas()
         self._update_demo_beta()
         impossible_rows = np.zeros(self.rollout_buffer.buffer_size * self.rollout_buffer.n_envs, dtype=bool)
         if beta > 0 or (self.demo_beta > 0 and self.demonstrations is not None):
-            self.policy.evaluate_actions = self._evaluate_with_guide(self.policy.evaluate_actions, beta, logs, impossible_rows)
+            self.policy.evaluate_actions = self._evaluate_with_guide(
+                self.policy.evaluate_actions, beta, logs, impossible_rows, per_level
+            )
         try:
             super().train()  # type: ignore[misc]
         finally:
@@ -469,9 +523,11 @@ class FeedForwardIOBCMixin(IOBCMixin):
         beta: float,
         logs: dict[str, list[float]],
         impossible_rows: np.ndarray,
+        per_level: bool = False,
     ) -> Callable[..., tuple[th.Tensor, th.Tensor, th.Tensor | None]]:
         """``policy.evaluate_actions`` whose ``log_prob`` also carries the gradient of β·bc (and β_demo·demo_bc) on
-        this minibatch."""
+        this minibatch; ``per_level``: of ``mean(β_i · -log π(a_guide_i|s_i))`` with each row's own β
+        (:meth:`_prepare_guide_betas`) instead."""
         policy = self.policy
         buffer = self.rollout_buffer
         discrete = isinstance(self.action_space, spaces.Discrete)
@@ -512,7 +568,11 @@ class FeedForwardIOBCMixin(IOBCMixin):
             if bool(usable.any()):
                 bc_loss = -guide_log_prob[usable].mean()
                 logs["bc_loss"].append(bc_loss.item())
-                log_prob = _AddLossGradient.apply(log_prob, bc_loss, beta)
+                if per_level:
+                    weighted = -(batch.guide_betas[usable] * guide_log_prob[usable]).mean()
+                    log_prob = _AddLossGradient.apply(log_prob, weighted, 1.0)
+                else:
+                    log_prob = _AddLossGradient.apply(log_prob, bc_loss, beta)
             return values, log_prob, entropy
 
         return evaluate_with_guide

@@ -48,6 +48,9 @@ class IOBCRecurrentPPO(IOBCMixin, RecurrentPPO):
         :class:`~sb3_iobc.callbacks.BetaScheduleCallback` decays it; without one it stays constant.
         ``iobc_beta=0`` trains exactly like RecurrentPPO (and never evaluates the guide's log-probability).
     :param guide_key: the info key that carries the guide's action for the observation returned with it
+    :param iobc_level_beta: per-level β ``{level: β}`` for the guided steps of those levels (``info[guide_level_key]``),
+        ``iobc_beta`` for the others; set before every update by ``BetaScheduleCallback(per_level=True)``
+    :param guide_level_key: the info key of an observation's level
     :param demonstrations: recorded episodes cloned beside the guide
         (:class:`~sb3_iobc.common.demonstrations.Demonstrations`; not saved with the model), and ``demo_beta``,
         ``demo_beta_schedule``, ``demo_beta_decay_steps``, ``demo_beta_final``, ``demo_batch_size``,
@@ -112,7 +115,8 @@ class IOBCRecurrentPPO(IOBCMixin, RecurrentPPO):
         mask = data.mask > 1e-8
         guided = (data.has_guide > 0) & mask
         beta = float(self.iobc_beta)
-        with_guide = beta > 0 and bool(guided.any())  # at β = 0 the guide's log-probability is never computed
+        per_level = bool(self._level_beta())  # each step's β from its level (data.guide_betas), else one β for all
+        with_guide = self._max_guide_beta() > 0 and bool(guided.any())  # at β = 0 log π(a_guide|s) is never computed
         values, log_prob, entropy, guide_log_prob = self._evaluate(
             data, actions, guide_actions if with_guide else None, guided
         )
@@ -139,7 +143,10 @@ class IOBCRecurrentPPO(IOBCMixin, RecurrentPPO):
             usable = guided & (guide_log_prob > IMPOSSIBLE_LOG_PROB)
             if usable.any():
                 bc_loss = -guide_log_prob[usable].mean()
-                loss = loss + beta * bc_loss
+                if per_level:  # mean over the same steps of β_i · -log π(a_guide_i|s_i)
+                    loss = loss - (data.guide_betas[usable] * guide_log_prob[usable]).mean()
+                else:
+                    loss = loss + beta * bc_loss
                 logs["bc_loss"].append(bc_loss.item())
             logs["impossible_guides"].append(float((guided & ~usable).sum().item()))
 
@@ -188,6 +195,8 @@ class IOBCRecurrentPPO(IOBCMixin, RecurrentPPO):
         clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
         clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
         guide_stats = self.rollout_buffer.guide_statistics()
+        if self._level_beta():
+            self._prepare_guide_betas()
         self._update_demo_beta()
         logs: dict[str, list[float]] = defaultdict(list)
         approx_kl_divs: list[float] = []

@@ -1,0 +1,227 @@
+"""Per-level β: each guided step's β from the level it was played on (``iobc_level_beta``), the per-level clocks of the
+adaptive schedule (``BetaScheduleCallback(per_level=True)``), the levels the guide channel records, the exact loss
+of the feed-forward hook and of IOBCRecurrentPPO, bad tables refused by name, and save/load."""
+
+from __future__ import annotations
+
+import copy
+import itertools
+from collections import defaultdict
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_iobc import IOBCA2C, IOBCPPO, BetaScheduleCallback, IOBCRecurrentPPO
+from sb3_iobc.callbacks import level_match
+from sb3_iobc.common.safe_load import safe_load
+from tests.test_adaptive_beta import _FakeModel, _rollout
+from tests.test_iobc_algorithms import _collect, _env, _gradients_of_train, _kwargs
+from tests.toy_envs import GuidedIdentityEnv
+
+GUIDES = {1: 1.0, 2: 0.5}
+
+
+class _FakeLevelModel(_FakeModel):
+    def __init__(self) -> None:
+        super().__init__()
+        self.iobc_level_beta: dict[int, float] | None = None
+
+
+def _per_level(**kwargs: Any) -> BetaScheduleCallback:
+    arguments = {"decay_steps": 1000, "final_beta": 0.0, "schedule": "adaptive", "guide_win_rates": GUIDES, **kwargs}
+    cb = BetaScheduleCallback(window=20, min_episodes=10, per_level=True, **arguments)
+    cb.init_callback(_FakeLevelModel())
+    cb.on_training_start(locals_={}, globals_={})
+    return cb
+
+
+# ---------------------------------------------------------------------------------------------- the per-level clocks
+def test_each_level_hands_over_on_its_own_clock() -> None:
+    """Level 1 matched, level 2 not: level 1's β falls, level 2's and the all-levels β hold; once level 2 matches
+    too, its β falls from where it was held, and each level's β is the linear formula of its own matched steps."""
+    cb = _per_level()
+    assert cb.model.iobc_level_beta == {1: 2.0, 2: 2.0} and cb.model.iobc_beta == 2.0
+    for _ in range(4):  # level 1 always won (its guide: 1.0), level 2 at 20 % (its guide: 50 %, 0.4 of it)
+        _rollout(cb, [(1, True)] * 10 + [(2, i < 2) for i in range(10)])
+    assert cb.state["level_matched_steps"] == {"1": 400, "2": 0}
+    assert cb.model.iobc_level_beta == {1: pytest.approx(2.0 * (1 - 400 / 1000)), 2: 2.0}
+    assert cb.model.iobc_beta == 2.0 and cb.state["matched_steps"] == 0  # level 2 holds the all-levels rule
+    betas = []
+    for _ in range(12):  # now level 2 at 50 %: both match
+        _rollout(cb, [(1, True)] * 10 + [(2, i < 5) for i in range(10)])
+        betas.append(dict(cb.model.iobc_level_beta))
+    assert all(b[k] <= a[k] for a, b in itertools.pairwise(betas) for k in (1, 2))  # never rises
+    assert betas[-1] == {1: 0.0, 2: 0.0} and cb.model.iobc_beta < 2.0
+    steps = cb.state["level_matched_steps"]
+    assert steps["1"] == 1600 and 0 < steps["2"] < steps["1"]
+
+
+def test_level_match_needs_enough_episodes_at_the_levels_share_of_its_guide() -> None:
+    wins = [1.0] * 9 + [0.0]
+    assert level_match({1: wins, 2: [1.0] * 4 + [0.0] * 6}, GUIDES, 0.9, 10) == {1: True, 2: False}
+    assert level_match({1: wins[:9]}, GUIDES, 0.9, 10) == {1: False, 2: False}  # too few; level 2 never played
+
+
+def test_per_level_is_refused_where_it_cannot_work() -> None:
+    with pytest.raises(ValueError, match="per_level=True needs schedule='adaptive'"):
+        BetaScheduleCallback(decay_steps=100, per_level=True)
+    cb = BetaScheduleCallback(decay_steps=100, schedule="adaptive", guide_win_rates=GUIDES, per_level=True)
+    with pytest.raises(TypeError, match="iobc_level_beta"):
+        cb.init_callback(_FakeModel())
+
+
+@pytest.mark.parametrize(
+    ("table", "named"),
+    [({"one": 1.0}, "'one'"), ({1: -1.0}, "iobc_level_beta\\[1\\]"), ({1: float("nan")}, "iobc_level_beta\\[1\\]"),
+     ({True: 1.0}, "True"), ({1.5: 1.0}, "1.5"), ([1, 2], "mapping")],
+)  # fmt: skip
+def test_a_bad_level_table_is_refused_naming_the_entry(table: Any, named: str) -> None:
+    with pytest.raises(ValueError, match=named):
+        IOBCPPO("MlpPolicy", _env(IOBCPPO), iobc_level_beta=table, **_kwargs(IOBCPPO))
+
+
+# ---------------------------------------------------------------------------------------------- the channel's levels
+class LevelledSymbolEnv(GuidedIdentityEnv):
+    """GuidedIdentityEnv on a random level 1-3 per episode: the observation's last three entries show it, and every
+    info (the reset info after an auto-reset too) names it beside the guide."""
+
+    def __init__(self) -> None:
+        super().__init__(episode_length=3)
+        self.observation_space = spaces.Box(0.0, 1.0, (self.n + 3,), dtype=np.float32)
+        self.level = 1
+
+    def _obs(self) -> np.ndarray:
+        return np.concatenate([super()._obs(), np.arange(1, 4) == self.level]).astype(np.float32)
+
+    def _info(self) -> dict[str, Any]:
+        return {**super()._info(), "level": self.level}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        gym.Env.reset(self, seed=seed)
+        self.level = int(self.np_random.integers(1, 4))
+        return super().reset(options=options)
+
+
+def test_each_stored_step_has_the_level_of_its_own_observation() -> None:
+    model = IOBCPPO("MlpPolicy", make_vec_env(LevelledSymbolEnv, n_envs=3, seed=1), iobc_beta=1.0,
+                    **_kwargs(IOBCPPO))  # fmt: skip
+    _collect(model)
+    buffer = model.rollout_buffer
+    shown = buffer.observations[..., -3:].argmax(-1) + 1
+    assert np.array_equal(buffer.guide_levels, shown) and len(np.unique(shown)) == 3
+    model.iobc_level_beta = {2: 0.25, 3: 0.0}
+    model._prepare_guide_betas()
+    assert np.array_equal(buffer.guide_betas, np.select([shown == 2, shown == 3], [0.25, 0.0], 1.0).astype(np.float32))
+
+
+# ---------------------------------------------------------------------------------------------- the loss
+@pytest.mark.parametrize("cls", [IOBCPPO, IOBCA2C], ids=lambda c: c.__name__)
+def test_feed_forward_gradient_is_the_parents_plus_each_steps_beta_times_its_own(cls: type) -> None:
+    """Per minibatch: the parent's gradient plus ∇ mean_i(β_i · -log π(a_guide_i|s_i)) over the guided rows, β_i from
+    the row's level (levels 1-2 at 0.7 and 0.2, level 3 not in the table: ``iobc_beta``)."""
+    model = cls("MlpPolicy", _env(cls, episode_length=5), iobc_beta=0.9, seed=0, max_grad_norm=1e9,
+                **_kwargs(cls, n_epochs=1, batch_size=32))  # fmt: skip
+    _collect(model)
+    buffer = model.rollout_buffer
+    rng = np.random.default_rng(0)
+    buffer.guide_levels[:] = rng.integers(1, 4, buffer.guide_levels.shape)
+    buffer.has_guide[rng.random(buffer.has_guide.shape) < 0.25] = 0.0
+    table = {1: 0.7, 2: 0.2}
+    model.iobc_beta, model.iobc_level_beta = 0.0, {1: 0.0, 2: 0.0}
+    g0, _ = _gradients_of_train(model, buffer, seed=5)
+    model.iobc_beta, model.iobc_level_beta = 0.9, table
+    gb, logs = _gradients_of_train(model, buffer, seed=5)
+    flat = model.rollout_buffer
+    total = flat.buffer_size * flat.n_envs
+    np.random.seed(5)
+    order = np.random.permutation(total)
+    batch = total if cls is IOBCA2C else model.batch_size
+    levels = flat.guide_levels.swapaxes(0, 1).reshape(-1)  # the buffer's (env, step) order
+    betas = th.as_tensor(np.select([levels == 1, levels == 2], [0.7, 0.2], 0.9), dtype=th.float32)
+    assert len(gb) == total // batch >= 1
+    for k in range(len(gb)):
+        rows = order[k * batch : (k + 1) * batch]
+        model.policy.optimizer.zero_grad()
+        log_prob = model.policy.get_distribution(th.as_tensor(flat.observations[rows])).log_prob(
+            th.as_tensor(flat.guide_actions[rows]).long().flatten()
+        )
+        usable = th.as_tensor(flat.has_guide[rows] > 0)
+        (-(betas[rows][usable] * log_prob[usable]).mean()).backward()
+        for p, a, b in zip(model.policy.parameters(), g0[k], gb[k], strict=True):
+            direct = th.zeros_like(p) if p.grad is None else p.grad
+            assert th.allclose(b, a + direct, atol=1e-6, rtol=1e-5), (k, (b - a - direct).abs().max())
+    assert logs["iobc/beta_level_1"] == 0.7 and logs["iobc/beta_level_2"] == 0.2
+
+
+def _recurrent() -> IOBCRecurrentPPO:
+    env = make_vec_env(GuidedIdentityEnv, n_envs=2, seed=0, env_kwargs={"episode_length": 5})
+    return IOBCRecurrentPPO("MlpLstmPolicy", env, iobc_beta=0.9, n_steps=32, batch_size=32, n_epochs=1, seed=0,
+                            policy_kwargs={"lstm_hidden_size": 16, "net_arch": [16]})  # fmt: skip
+
+
+def test_recurrent_loss_adds_each_steps_beta_times_its_guide_nll() -> None:
+    """IOBCRecurrentPPO, one padded minibatch: the loss with a level table minus the loss at β = 0 is
+    mean_i(β_i · -log π(a_guide_i|s_i)) over the guided, non-padded rows; a table of one β everywhere gives the
+    scalar path's loss."""
+    model = _recurrent()
+    _collect(model)
+    buffer = model.rollout_buffer
+    rng = np.random.default_rng(1)
+    buffer.guide_levels[:] = rng.integers(1, 3, buffer.guide_levels.shape)
+    buffer.has_guide[rng.random(buffer.has_guide.shape) < 0.3] = 0.0
+    unflattened = copy.deepcopy(buffer)
+    model.iobc_level_beta = {1: 1.5, 2: 0.1}
+    model._prepare_guide_betas()
+    data = next(iter(buffer.get(32)))
+    clip = model.clip_range(1.0)
+
+    def loss(beta: float, table: dict[int, float] | None) -> float:
+        model.iobc_beta, model.iobc_level_beta = beta, table
+        with th.no_grad():
+            return float(model._minibatch_loss(data, clip, None, defaultdict(list))[0])
+
+    valid = data.mask > 1e-8
+    guided = (data.has_guide > 0) & valid
+    with th.no_grad():
+        _, guide_lp, _ = model.policy.evaluate_actions(
+            data.observations, data.guide_actions.long().flatten(), data.lstm_states, data.episode_starts
+        )
+    betas = data.guide_betas
+    assert sorted({round(b, 4) for b in betas[guided].tolist()}) == [0.1, 1.5]
+    expected = float(-(betas[guided] * guide_lp[guided]).mean())
+    assert loss(0.9, {1: 1.5, 2: 0.1}) - loss(0.0, None) == pytest.approx(expected, rel=1e-4, abs=1e-6)
+    with pytest.raises(RuntimeError, match="after get"):
+        model._prepare_guide_betas()  # the buffer is flattened: its levels no longer line up with its guides
+    model.rollout_buffer = unflattened
+    model.iobc_level_beta = {1: 0.9, 2: 0.9}
+    model._prepare_guide_betas()
+    np.random.seed(0)
+    data = next(iter(unflattened.get(32)))
+    assert loss(0.9, {1: 0.9, 2: 0.9}) == pytest.approx(loss(0.9, None), rel=1e-5)
+
+
+# ---------------------------------------------------------------------------------------------- save / load
+def test_the_level_table_and_the_clocks_are_saved_with_the_model(tmp_path) -> None:
+    env = make_vec_env(LevelledSymbolEnv, n_envs=2, seed=0)
+    model = IOBCPPO("MlpPolicy", env, iobc_level_beta={1: 0.5, "2": 1.0}, **_kwargs(IOBCPPO))
+    assert model._level_beta() == {1: 0.5, 2: 1.0}
+    cb = BetaScheduleCallback(decay_steps=500, schedule="adaptive", guide_win_rates={1: 1.0, 2: 1.0, 3: 1.0},
+                              per_level=True, window=10, min_episodes=5)  # fmt: skip
+    model.learn(256, callback=cb)
+    assert set(model.iobc_level_beta) == {1, 2, 3}
+    state = model.iobc_beta_state
+    assert set(state["level_matched_steps"]) == {"1", "2", "3"}
+    model.save(tmp_path / "m.zip")
+    for loaded in (safe_load(tmp_path / "m.zip", env=env, algorithm=IOBCPPO), IOBCPPO.load(tmp_path / "m.zip", env=env)):
+        assert loaded._level_beta() == model._level_beta()
+        assert loaded.iobc_beta_state == state
+        again = BetaScheduleCallback(decay_steps=500, schedule="adaptive", guide_win_rates={1: 1.0, 2: 1.0, 3: 1.0},
+                                     per_level=True, window=10, min_episodes=5)  # fmt: skip
+        again.init_callback(loaded)
+        again.on_training_start(locals_={}, globals_={})
+        assert loaded.iobc_level_beta == model.iobc_level_beta
