@@ -458,3 +458,17 @@ def test_an_arms_beta_schedule_reaches_its_beta_callback() -> None:
     assert adaptive["schedule"] == "adaptive" and adaptive["decay_steps"] == linear["decay_steps"] == 15000
     assert adaptive["guide_win_rates"][3] == pytest.approx(0.52)
     assert "schedule" not in linear or linear["schedule"] != "adaptive"
+
+
+def test_an_arms_curriculum_arguments_reach_its_curriculum_callback() -> None:
+    """A variant's ``curriculum`` (``consistent_short_share``'s guided share) is applied over the config's, beside
+    ``--initial-levels``; the other arms keep the config's."""
+    curriculum = "sb3_iobc.callbacks.CurriculumCallback"
+
+    def kwargs(variant: str) -> dict[str, Any]:
+        callbacks = hyperparameters(RunSpec(variant, 0, 30000, ENV, "unused", initial_levels=3))["callback"]
+        return next(entry[curriculum] for entry in callbacks if curriculum in entry)
+
+    shared, plain = kwargs("consistent_short_share"), kwargs("consistent_short")
+    assert shared["guided_share"] == 0.7 and "guided_share" not in plain
+    assert shared["initial_levels"] == plain["initial_levels"] == 3 and shared["window"] == plain["window"]
