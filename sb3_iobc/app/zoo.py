@@ -45,6 +45,7 @@ from stable_baselines3.common.callbacks import (
 
 from sb3_iobc.callbacks import BetaScheduleCallback, CurriculumCallback
 from sb3_iobc.common import distributed
+from sb3_iobc.common.iobc import check_level_beta
 from sb3_iobc.iobc_ff import IOBCA2C, IOBCPPO, IOBCMaskablePPO
 from sb3_iobc.iobc_ppo import IOBCRecurrentPPO
 from sb3_iobc.tensorboard import DashboardCallback
@@ -260,6 +261,11 @@ def check_values(hyperparams: dict[str, Any], where: str) -> None:
                 raise ConfigError(f"{where}: {key}: {hyperparams[key]!r} is not 'lin_<number>'") from None
         if key in hyperparams:
             _check_number(value, key, where, 0.0, math.inf, False)
+    if hyperparams.get("iobc_level_beta") is not None:
+        try:
+            check_level_beta(hyperparams["iobc_level_beta"])
+        except ValueError as error:
+            raise ConfigError(f"{where}: {error}") from None
 
 
 # ---------------------------------------------------------------------------------------------- configs
