@@ -144,3 +144,15 @@ $PY -m sb3_iobc.app.compare --timesteps 80000 --seeds 0 1 2 3 4 --workers 2 --va
 { $PY experiments/report.py --level3 experiments/out/main_start3; $PY experiments/report.py --claims experiments/out/main_start3; } \
   > experiments/out/main_start3/tables.md
 $PY experiments/level3_diagnosis.py curves experiments/out/main_start3 --out experiments/out/main_start3
+# ... and the same short decay with the guided levels kept at 70 % of the episodes once level 4 opens (the share test)
+$PY -m sb3_iobc.app.compare --timesteps 80000 --seeds 0 1 2 3 4 --workers 2 --variants consistent_short_share \
+  --initial-levels 3 --checkpoint-every 5000 --out experiments/out/main_start3
+{ $PY experiments/report.py --level3 experiments/out/main_start3; $PY experiments/report.py --claims experiments/out/main_start3; } \
+  > experiments/out/main_start3/tables.md
+$PY experiments/level3_diagnosis.py curves experiments/out/main_start3 --out experiments/out/main_start3
+# Issue #22 §3: the per-level hand-over in the distillation (each level's beta falls only while the student matches that
+# level's expert; the experts and their evaluations copied from distill_adaptive:
+# mkdir -p experiments/out/distill_per_level/eval && cp -r experiments/out/distill_adaptive/experts experiments/out/distill_per_level/ &&
+# cp experiments/out/distill_adaptive/eval/{expert,rule}_* experiments/out/distill_per_level/eval/)
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
+  --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 --out experiments/out/distill_per_level
