@@ -252,9 +252,11 @@ class BetaScheduleCallback(BaseCallback):
                     f"BetaScheduleCallback(per_level=True) needs a model with per-level β (iobc_level_beta), got "
                     f"{type(self.model).__name__}"
                 )
-            steps = self.state.setdefault("level_matched_steps", {})  # a model saved without it starts at 0
+            # A level new to the state (a run saved before per_level, or a level added to guide_win_rates) starts at
+            # the all-levels clock: every level the agent had played matched while that clock ran, so β does not jump.
+            steps = self.state.setdefault("level_matched_steps", {})
             for level in self.guide_win_rates:
-                steps.setdefault(str(level), 0)
+                steps.setdefault(str(level), int(self.state["matched_steps"]))
         self._pending = []
 
     @property
@@ -283,8 +285,10 @@ class BetaScheduleCallback(BaseCallback):
 
     def _apply(self) -> None:
         self.model.iobc_beta = self.current_beta()  # type: ignore[attr-defined]
-        if self.per_level:
-            self.model.iobc_level_beta = self.current_level_beta()  # type: ignore[attr-defined]
+        if self.per_level:  # over the model's table: levels the callback does not watch keep their entries
+            own = getattr(self.model, "iobc_level_beta", None) or {}
+            table = {int(k): float(v) for k, v in own.items()}
+            self.model.iobc_level_beta = {**table, **self.current_level_beta()}  # type: ignore[attr-defined]
 
     def windows(self) -> dict[int, list[float]]:
         """``adaptive``: the agent's recent outcomes per watched level (oldest first)."""

@@ -118,7 +118,7 @@ def test_users_trust_their_own_module(tmp_path: Path) -> None:
         ("learning_rate: lin_x", "is not 'lin_<number>'"),
         ("gamma: 1.5", r"gamma must be in \[0, 1\]"),
         ("env_kwargs: [1]", "env_kwargs must be a mapping"),
-        ("iobc_level_beta: {four: 0.5}", "iobc_level_beta: levels must be integers >= 0, got 'four'"),
+        ("iobc_level_beta: {four: 0.5}", "iobc_level_beta: levels must be integers >= 1, got 'four'"),
         ("iobc_level_beta: {4: -1}", r"iobc_level_beta\[4\] must be a finite number >= 0"),
     ],
 )

@@ -18,6 +18,8 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_iobc import IOBCA2C, IOBCPPO, BetaScheduleCallback, IOBCRecurrentPPO
 from sb3_iobc.callbacks import level_match
+from sb3_iobc.common.guides import GuideWrapper
+from sb3_iobc.common.iobc import check_level_beta, info_level
 from sb3_iobc.common.safe_load import safe_load
 from tests.test_adaptive_beta import _FakeModel, _rollout
 from tests.test_iobc_algorithms import _collect, _env, _gradients_of_train, _kwargs
@@ -78,11 +80,18 @@ def test_per_level_is_refused_where_it_cannot_work() -> None:
 @pytest.mark.parametrize(
     ("table", "named"),
     [({"one": 1.0}, "'one'"), ({1: -1.0}, "iobc_level_beta\\[1\\]"), ({1: float("nan")}, "iobc_level_beta\\[1\\]"),
-     ({True: 1.0}, "True"), ({1.5: 1.0}, "1.5"), ([1, 2], "mapping")],
+     ({True: 1.0}, "True"), ({1.5: 1.0}, "1.5"), ([1, 2], "mapping"), ({0: 1.0}, "integers >= 1, got 0"),
+     ({4: 0.5, "4": 1.0}, "level 4 is named twice")],
 )  # fmt: skip
 def test_a_bad_level_table_is_refused_naming_the_entry(table: Any, named: str) -> None:
     with pytest.raises(ValueError, match=named):
         IOBCPPO("MlpPolicy", _env(IOBCPPO), iobc_level_beta=table, **_kwargs(IOBCPPO))
+
+
+def test_levels_are_read_as_the_callbacks_read_them() -> None:
+    assert check_level_beta({np.int64(2): np.float32(0.5), "3": 1}) == {2: 0.5, 3: 1.0}
+    for value, level in ((3, 3), (np.int32(3), 3), (3.0, 3), ("3", 3), (3.5, 0), (None, 0), (True, 0), (0, 0), ("x", 0)):
+        assert info_level(value) == level, value
 
 
 # ---------------------------------------------------------------------------------------------- the channel's levels
@@ -106,6 +115,23 @@ class LevelledSymbolEnv(GuidedIdentityEnv):
         self.level = int(self.np_random.integers(1, 4))
         return super().reset(options=options)
 
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        obs, reward, done, truncated, info = super().step(action)
+        if done:  # every episode won: the adaptive clocks of the levels played run
+            info = {"level": self.level, "is_success": True}
+        return obs, reward, done, truncated, info
+
+
+class LevelAtResetEnv(LevelledSymbolEnv):
+    """Names its level in the reset info only (what a guide table needs); its step infos carry no guide either."""
+
+    def _info(self) -> dict[str, Any]:
+        return {}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, _ = super().reset(seed=seed, options=options)
+        return obs, {"level": self.level}
+
 
 def test_each_stored_step_has_the_level_of_its_own_observation() -> None:
     model = IOBCPPO("MlpPolicy", make_vec_env(LevelledSymbolEnv, n_envs=3, seed=1), iobc_beta=1.0,
@@ -117,6 +143,24 @@ def test_each_stored_step_has_the_level_of_its_own_observation() -> None:
     model.iobc_level_beta = {2: 0.25, 3: 0.0}
     model._prepare_guide_betas()
     assert np.array_equal(buffer.guide_betas, np.select([shown == 2, shown == 3], [0.25, 0.0], 1.0).astype(np.float32))
+
+
+def test_a_guide_tables_level_reaches_every_guided_step() -> None:
+    """GuideWrapper with a table writes the episode's level beside each guide, so an env that names its level at
+    reset only (enough for a table) gets per-level β on every step; without a level the model warns once."""
+    table = {1: lambda obs, info: 0, 2: lambda obs, info: 1, 3: lambda obs, info: 2}
+    env = make_vec_env(LevelAtResetEnv, n_envs=3, seed=2, wrapper_class=GuideWrapper, wrapper_kwargs={"guide": table})
+    model = IOBCPPO("MlpPolicy", env, iobc_level_beta={1: 0.0}, **_kwargs(IOBCPPO))
+    _collect(model)
+    buffer = model.rollout_buffer
+    shown = buffer.observations[..., -3:].argmax(-1) + 1
+    assert buffer.has_guide.all() and np.array_equal(buffer.guide_levels, shown)
+    assert np.array_equal(buffer.guide_actions[..., 0], shown - 1)  # each step guided by its own level's entry
+
+    bare = IOBCPPO("MlpPolicy", make_vec_env(GuidedIdentityEnv, n_envs=2, seed=0), iobc_level_beta={1: 0.0},
+                   **_kwargs(IOBCPPO))  # fmt: skip
+    with pytest.warns(UserWarning, match="without a level in info\\['level'\\]"):
+        bare.learn(64)
 
 
 # ---------------------------------------------------------------------------------------------- the loss
@@ -212,10 +256,11 @@ def test_the_level_table_and_the_clocks_are_saved_with_the_model(tmp_path) -> No
     assert model._level_beta() == {1: 0.5, 2: 1.0}
     cb = BetaScheduleCallback(decay_steps=500, schedule="adaptive", guide_win_rates={1: 1.0, 2: 1.0, 3: 1.0},
                               per_level=True, window=10, min_episodes=5)  # fmt: skip
-    model.learn(256, callback=cb)
+    model.learn(512, callback=cb)
     assert set(model.iobc_level_beta) == {1, 2, 3}
     state = model.iobc_beta_state
-    assert set(state["level_matched_steps"]) == {"1", "2", "3"}
+    assert set(state["level_matched_steps"]) == {"1", "2", "3"} and min(state["level_matched_steps"].values()) > 0
+    assert max(model.iobc_level_beta.values()) < 2.0  # every episode won: every level's β fell
     model.save(tmp_path / "m.zip")
     for loaded in (safe_load(tmp_path / "m.zip", env=env, algorithm=IOBCPPO), IOBCPPO.load(tmp_path / "m.zip", env=env)):
         assert loaded._level_beta() == model._level_beta()
@@ -225,3 +270,31 @@ def test_the_level_table_and_the_clocks_are_saved_with_the_model(tmp_path) -> No
         again.init_callback(loaded)
         again.on_training_start(locals_={}, globals_={})
         assert loaded.iobc_level_beta == model.iobc_level_beta
+
+
+def test_a_resumed_run_keeps_its_beta_and_the_models_other_levels() -> None:
+    """A state saved without per-level clocks (an all-levels adaptive run) seeds each level's clock with the
+    all-levels one, so β does not jump back up; levels the callback does not watch keep the model's table."""
+    model = _FakeLevelModel()
+    model.iobc_level_beta = {9: 0.5}
+    model.iobc_beta_state = {"matched_steps": 300, "checked_at": 0, "windows": {}}  # type: ignore[attr-defined]
+    cb = BetaScheduleCallback(decay_steps=1000, schedule="adaptive", guide_win_rates=GUIDES, per_level=True)
+    cb.init_callback(model)
+    cb.on_training_start(locals_={}, globals_={})
+    assert model.iobc_beta_state["level_matched_steps"] == {"1": 300, "2": 300}  # type: ignore[attr-defined]
+    assert model.iobc_level_beta == {9: 0.5, 1: pytest.approx(1.4), 2: pytest.approx(1.4)}
+    assert model.iobc_beta == pytest.approx(1.4)
+
+
+def test_recurrent_train_uses_the_table() -> None:
+    """IOBCRecurrentPPO.learn with iobc_beta = 0 and every level at 2 in the table updates like iobc_beta = 2 without a
+    table (the same parameters, to float tolerance), and not like β = 0."""
+    params = {}
+    for name, beta, table in (("table", 0.0, {1: 2.0, 2: 2.0, 3: 2.0}), ("scalar", 2.0, None), ("zero", 0.0, None)):
+        model = IOBCRecurrentPPO("MlpLstmPolicy", make_vec_env(LevelledSymbolEnv, n_envs=2, seed=0), iobc_beta=beta,
+                                 iobc_level_beta=table, n_steps=32, batch_size=32, n_epochs=2, seed=0,
+                                 policy_kwargs={"lstm_hidden_size": 16, "net_arch": [16]})  # fmt: skip
+        model.learn(128)
+        params[name] = th.cat([p.detach().flatten() for p in model.policy.parameters()])
+    assert th.allclose(params["table"], params["scalar"], atol=1e-5)
+    assert not th.allclose(params["table"], params["zero"], atol=1e-3)

@@ -111,7 +111,7 @@ class _GuideStorageMixin:
         """Each stored step's β before an update: ``level_beta[level]`` for a step whose level has an entry, ``beta``
         for the others, 0 where the step has no guide. Call it before :meth:`get` (it writes the unflattened array)."""
         d = self.__dict__
-        if d["has_guide"].shape != d["guide_levels"].shape:
+        if d.get("generator_ready"):  # get() has flattened has_guide (not guide_levels): the rows no longer line up
             raise RuntimeError("IOBC rollout buffer: set_guide_betas() after get(); call it before training")
         betas = np.full(d["has_guide"].shape, beta, dtype=np.float32)
         for level, value in (level_beta or {}).items():

@@ -312,6 +312,7 @@ class GuideWrapper(gym.Wrapper):
         self.agent_source = agent_source if agent_source is not None else _unwrapped
         self.is_valid = is_valid
         self.level_key = level_key
+        self._level = 0  # a table's: the level of the episode being played
         self.invalid_guide_actions = 0
         """Guide answers that were not elements of the action space or failed ``is_valid`` (never sent)."""
         self.last_action: Any = None
@@ -348,7 +349,8 @@ class GuideWrapper(gym.Wrapper):
                     f"a guide table routes by info[{self.level_key!r}], which this env's reset info does not have "
                     f"(keys: {sorted(info)}); pass level_key= or one guide instead of a table"
                 )
-            self._current = self.table.get(int(info[self.level_key]))
+            self._level = int(info[self.level_key])
+            self._current = self.table.get(self._level)
         if self._current is not None:
             self._current.start(self)
         return obs, self._with_guide(obs, info)
@@ -376,6 +378,8 @@ class GuideWrapper(gym.Wrapper):
             out["guide_invalid"] = True
             return out
         out[self.guide_key] = action[()] if action.ndim == 0 else action  # Discrete: a numpy integer, as sample() gives
+        if self.table is not None:  # the episode's level beside each of its guides (per-level β: iobc_level_beta)
+            out.setdefault(self.level_key, self._level)
         return out
 
 

@@ -25,6 +25,8 @@ The choice, and why it is exact:
   Every parent uses ``log_prob`` in its loss (the policy-gradient term), so the node is always reached; a
   minibatch the parent drops (PPO's KL early stop) drops its BC term with it.
 * At β = 0 nothing is wrapped: training is the parent's, bit for bit.
+* With a per-level table (``iobc_level_beta``) the term is ``mean_i(β_i · -log π(a_guide_i|s_i))``, each step's β
+  from its level (stored with its guide), joined with gradient 1 instead of β.
 
 Why not an optimizer step pre-hook: it runs after the parent's ``clip_grad_norm_``, so the BC gradient would
 escape clipping; why not an extra ``backward`` before ``zero_grad``: the parent zeroes gradients after computing
@@ -39,6 +41,8 @@ adds it to its loss; the feed-forward hook joins its gradient exactly as the gui
 
 from __future__ import annotations
 
+import math
+import numbers
 import warnings
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping
@@ -58,22 +62,41 @@ from sb3_iobc.common.safe_load import MANIFEST_FIELD, build_manifest
 from sb3_iobc.common.tokens import IMPOSSIBLE_LOG_PROB
 
 
+def info_level(value: Any) -> int:
+    """An info's level as an int >= 1, or 0 (unknown) when it is missing or not an integer (``int()`` as the
+    callbacks read it: ints, numpy integers, integral floats and digit strings count)."""
+    if value is None or isinstance(value, bool):
+        return 0
+    try:
+        level = int(value)
+    except (TypeError, ValueError, OverflowError):
+        return 0
+    if isinstance(value, float | np.floating) and level != value:
+        return 0
+    return level if level >= 1 else 0
+
+
 def check_level_beta(level_beta: Any) -> dict[int, float] | None:
-    """``iobc_level_beta`` as ``{level: β}`` with integer levels and finite β >= 0 (``None`` stays ``None``), or a
-    ValueError that names the bad entry. Levels may be strings of integers (YAML, JSON, a saved model)."""
+    """``iobc_level_beta`` as ``{level: β}`` with levels >= 1 and finite β >= 0 (``None`` stays ``None``), or a
+    ValueError that names the bad entry. Levels may be strings of digits (YAML, JSON, a saved model); 0 is kept for
+    "no level", the steps whose info names none."""
     if level_beta is None:
         return None
     if not isinstance(level_beta, Mapping):
         raise ValueError(f"iobc_level_beta must be a mapping {{level: beta}}, got {level_beta!r}")
     checked: dict[int, float] = {}
     for level, beta in level_beta.items():
-        try:
+        if isinstance(level, str) and level.strip().isdigit():
             key = int(level)
-        except (TypeError, ValueError):
-            key = -1
-        if key < 0 or isinstance(level, bool | float):
-            raise ValueError(f"iobc_level_beta: levels must be integers >= 0, got {level!r}")
-        if isinstance(beta, bool) or not isinstance(beta, int | float) or not np.isfinite(beta) or beta < 0:
+        elif isinstance(level, int | np.integer) and not isinstance(level, bool):
+            key = int(level)
+        else:
+            key = 0
+        if key < 1:
+            raise ValueError(f"iobc_level_beta: levels must be integers >= 1, got {level!r}")
+        if key in checked:
+            raise ValueError(f"iobc_level_beta: level {key} is named twice ({level!r})")
+        if isinstance(beta, bool) or not isinstance(beta, numbers.Real) or not math.isfinite(float(beta)) or beta < 0:
             raise ValueError(f"iobc_level_beta[{level!r}] must be a finite number >= 0, got {beta!r}")
         checked[key] = float(beta)
     return checked
@@ -170,12 +193,18 @@ class IOBCMixin:
         self._last_guide: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._invalid_guides = 0
         self._guide_arrival_checked = False
+        self._level_arrival_checked = False
         self._other_ranks_envs = 0  # data parallel: env steps the other ranks add per step (docs/distributed.md)
         super().__init__(*args, **kwargs)
         if demonstrations is not None:
             self.set_demonstrations(demonstrations)
 
     # ------------------------------------------------------------------ setup
+    def _setup_model(self) -> None:
+        # A loaded model's table comes from its JSON (levels as strings): checked and made integer here, once.
+        self.iobc_level_beta = check_level_beta(getattr(self, "iobc_level_beta", None))
+        super()._setup_model()  # type: ignore[misc]
+
     def _setup_learn(
         self,
         total_timesteps: int,
@@ -236,9 +265,7 @@ class IOBCMixin:
             raw = info.get(self.guide_key) if isinstance(info, dict) else None
             if raw is None:
                 continue
-            level = info.get(self.guide_level_key)
-            if isinstance(level, int | np.integer) and not isinstance(level, bool):
-                levels[i] = level
+            levels[i] = info_level(info.get(self.guide_level_key))
             action = self._check_guide(raw)
             if action is None:
                 self._invalid_guides += 1
@@ -250,15 +277,28 @@ class IOBCMixin:
     # ------------------------------------------------------------------ per-level β
     def _level_beta(self) -> dict[int, float]:
         """``iobc_level_beta`` with integer levels (a saved model's JSON gives them as strings)."""
-        return check_level_beta(self.iobc_level_beta) or {}
+        return check_level_beta(getattr(self, "iobc_level_beta", None)) or {}
 
     def _max_guide_beta(self) -> float:
         """The largest β any guided step can have: the guide term is evaluated only when it is above 0."""
         return max([float(self.iobc_beta), *self._level_beta().values()])
 
     def _prepare_guide_betas(self) -> None:
-        """Write each stored step's β into the rollout buffer (per level, see ``iobc_level_beta``) before its update."""
-        self.rollout_buffer.set_guide_betas(float(self.iobc_beta), self._level_beta())
+        """Write each stored step's β into the rollout buffer (per level, see ``iobc_level_beta``) before its update;
+        warns once when guided steps name no level, so the table cannot reach them (they take ``iobc_beta``)."""
+        buffer = self.rollout_buffer
+        buffer.set_guide_betas(float(self.iobc_beta), self._level_beta())
+        if not self._level_arrival_checked:
+            self._level_arrival_checked = True
+            unnamed = int(((buffer.has_guide > 0) & (buffer.guide_levels == 0)).sum())
+            if unnamed:
+                warnings.warn(
+                    f"{type(self).__name__}: iobc_level_beta is set, but {unnamed} guided steps of this rollout came "
+                    f"without a level in info[{self.guide_level_key!r}] (reset infos included), so they take iobc_beta. "
+                    "Put the level in every info that carries a guide (sb3_iobc.GuideWrapper with a guide table does) "
+                    "or pass the env's key as guide_level_key.",
+                    stacklevel=3,
+                )
 
     def _check_guide(self, raw: Any) -> np.ndarray | None:
         """The guide action as a flat float array of the action space, or ``None`` when it does not belong to it
@@ -436,7 +476,7 @@ class IOBCMixin:
 
     # ------------------------------------------------------------------ saving
     def _excluded_save_params(self) -> list[str]:
-        own = ["_last_guide", "_invalid_guides", "_guide_arrival_checked", "_other_ranks_envs"]
+        own = ["_last_guide", "_invalid_guides", "_guide_arrival_checked", "_level_arrival_checked", "_other_ranks_envs"]
         own += ["demonstrations", "_demo_sampler", "_demo_source"]  # the dataset is never saved
         return [*super()._excluded_save_params(), *own]  # type: ignore[misc]
 
@@ -491,7 +531,7 @@ class FeedForwardIOBCMixin(IOBCMixin):
                 f"got {chosen.__name__}"
             )
         try:
-            super()._setup_model()  # type: ignore[misc]
+            super()._setup_model()
         finally:
             self.rollout_buffer_class = chosen
 
