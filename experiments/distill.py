@@ -139,6 +139,7 @@ def distill(
     decay_steps: int | None = None,
     guide_win_rates: dict[int, float] | None = None,
     per_level: bool = False,
+    level_final_beta: dict[int, float] | None = None,
 ) -> str:
     """The distilled agent of one seed, guided by the table; writes ``distilled/seed{seed}.zip`` and its JSON.
 
@@ -147,7 +148,8 @@ def distill(
     (default: the budget). ``guide_win_rates`` (per level, the experts' measured win rates): the ``adaptive``
     schedule instead, whose decay clock runs only while the student wins every level at >= 90 % of its expert;
     ``per_level``: one clock per level besides (``BetaScheduleCallback(per_level=True)``), so each level's β falls
-    while the student matches that level's expert, whatever the other levels do.
+    while the student matches that level's expert, whatever the other levels do; ``level_final_beta``: with it, the
+    floor of each named level's β (``--final-beta`` for the others).
 
     ``deadline`` (Unix seconds): stop there if the budget is not spent yet (the JSON records the steps made)."""
     _threads()
@@ -183,6 +185,7 @@ def distill(
                 schedule="adaptive" if guide_win_rates else "linear",
                 guide_win_rates=guide_win_rates or None,
                 per_level=per_level,
+                level_final_beta=level_final_beta or None,
             ),
             GuideStatsCallback(),
             _progress(f"distilled seed {seed}"),
@@ -204,6 +207,7 @@ def distill(
                                            "beta_decayed_to": final_beta, "beta_schedule": beta.schedule,
                                            "guide_win_rates": {str(k): v for k, v in (guide_win_rates or {}).items()},
                                            "matched_steps": matched, "per_level": per_level,
+                                           "level_final_beta": {str(k): v for k, v in (level_final_beta or {}).items()},
                                            "level_matched_steps": level_matched,
                                            "final_level_beta": {str(k): v for k, v in (model._level_beta()).items()},
                                            "greedy_experts": greedy_experts,
@@ -426,6 +430,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--per-level", action="store_true",
                         help="with --adaptive: one β per level, falling while the student matches that level's expert "
                              "(BetaScheduleCallback(per_level=True))")  # fmt: skip
+    parser.add_argument("--level-final-beta", nargs="+", default=[], metavar="LEVEL=BETA",
+                        help="with --per-level: the floor of these levels' β (the others: --final-beta)")  # fmt: skip
     parser.add_argument("--stop-after", choices=("experts", "expert-eval", "distill", "eval"), default=None)
     parser.add_argument("--out", default="experiments/out/distill")
     args = parser.parse_args(argv)
@@ -437,6 +443,17 @@ def main(argv: list[str] | None = None) -> int:
         deadline = time.mktime((now.tm_year, now.tm_mon, now.tm_mday, hh, mm, 0, 0, 0, 0)) - time.timezone
     if args.per_level and not args.adaptive:
         parser.error("--per-level gives each level its own adaptive clock: it needs --adaptive")
+    level_floors: dict[int, float] = {}
+    for item in args.level_final_beta:
+        level, _, value = item.partition("=")
+        try:
+            level_floors[int(level)] = float(value)
+        except ValueError:
+            parser.error(f"--level-final-beta takes LEVEL=BETA items, got {item!r}")
+        if not 1 <= int(level) <= 5 or not 0 <= float(value) <= 2:
+            parser.error(f"--level-final-beta {item!r}: levels are 1-5 and β is in [0, 2]")
+    if level_floors and not args.per_level:
+        parser.error("--level-final-beta sets the floors of the per-level clocks: it needs --per-level")
     if args.decay_steps is not None and args.decay_steps < 1:
         parser.error(f"--decay-steps must be at least 1, got {args.decay_steps}")
     if args.adaptive and (args.sampled_only if args.greedy_experts else not (args.sampled or args.sampled_only)):
@@ -455,7 +472,7 @@ def main(argv: list[str] | None = None) -> int:
         if rates and not all(0 < r <= 1 for r in rates.values()):  # nan: that mode was not evaluated
             raise SystemExit(f"--adaptive needs every expert's win rate in (0, 1], got {rates}")
         return [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
-                           args.level3_guide, args.final_beta, args.decay_steps, rates, args.per_level))
+                           args.level3_guide, args.final_beta, args.decay_steps, rates, args.per_level, level_floors))
                 for s in pending]  # fmt: skip
 
     phases: list[tuple[str, Callable[[], list[tuple[Callable[..., str], tuple[Any, ...]]]]]] = [

@@ -89,6 +89,29 @@ def level_match(
     }
 
 
+def _check_level_final_beta(
+    level_final_beta: Any, per_level: bool, watched: Mapping[int, float], initial_beta: float | None
+) -> dict[int, float]:
+    """``level_final_beta`` as ``{level: floor}`` for watched levels, or a ValueError that names the bad entry."""
+    if level_final_beta is None:
+        return {}
+    if not per_level:
+        raise ValueError("level_final_beta is per_level=True's (a floor per level's own clock); per_level is False")
+    if not isinstance(level_final_beta, Mapping):
+        raise ValueError(f"level_final_beta must be a mapping {{level: beta}}, got {level_final_beta!r}")
+    floors: dict[int, float] = {}
+    for level, value in level_final_beta.items():
+        key = int(level) if isinstance(level, int | str) and str(level).strip().isdigit() else 0
+        if key not in watched:
+            raise ValueError(f"level_final_beta: level {level!r} is not one of the watched levels {sorted(watched)}")
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+            raise ValueError(f"level_final_beta[{level!r}] must be a finite number >= 0, got {value!r}")
+        if initial_beta is not None and value > initial_beta:
+            raise ValueError(f"level_final_beta[{level!r}]={value!r} must not exceed initial_beta={initial_beta!r}")
+        floors[key] = float(value)
+    return floors
+
+
 def _check_guide_win_rates(guide_win_rates: Any) -> dict[int, float]:
     """``guide_win_rates`` as ``{level: rate}`` (YAML and JSON may give the levels as strings), or a ValueError."""
     if not isinstance(guide_win_rates, Mapping) or not guide_win_rates:
@@ -179,6 +202,9 @@ class BetaScheduleCallback(BaseCallback):
     :param success_key: ``adaptive``: info key of the episode's outcome
     :param per_level: ``adaptive`` only: also one β per watched level, from that level's own matched steps
         (``model.iobc_level_beta``)
+    :param level_final_beta: ``per_level`` only: ``{level: β}``, the floor a watched level's β decays to instead of
+        ``final_beta`` (e.g. a small cloning term kept on levels whose guide the agent can match, none on a level it
+        must outgrow)
     :param verbose: 1 prints when an adaptive β starts to fall and when it reaches ``final_beta``
     """
 
@@ -195,6 +221,7 @@ class BetaScheduleCallback(BaseCallback):
         level_key: str = "level",
         success_key: str = "is_success",
         per_level: bool = False,
+        level_final_beta: Mapping[int, float] | None = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
@@ -215,6 +242,7 @@ class BetaScheduleCallback(BaseCallback):
             self.guide_win_rates = {}
         if per_level and schedule != "adaptive":
             raise ValueError(f"per_level=True needs schedule='adaptive' (one clock per level), got schedule={schedule!r}")
+        self.level_final_beta = _check_level_final_beta(level_final_beta, per_level, self.guide_win_rates, initial_beta)
         if isinstance(match_ratio, bool) or not isinstance(match_ratio, int | float) or not 0.0 < match_ratio <= 1.0:
             raise ValueError(f"match_ratio must be in (0, 1], got {match_ratio!r}")
         if not isinstance(window, int) or not isinstance(min_episodes, int) or window < 1 or not 1 <= min_episodes <= window:
@@ -279,7 +307,13 @@ class BetaScheduleCallback(BaseCallback):
         steps = self.state["level_matched_steps"]
         initial = self._initial()
         return {
-            level: beta_at(int(steps[str(level)]), initial, self.final_beta, self.decay_steps, self.schedule)
+            level: beta_at(
+                int(steps[str(level)]),
+                initial,
+                min(self.level_final_beta.get(level, self.final_beta), initial),
+                self.decay_steps,
+                self.schedule,
+            )
             for level in sorted(self.guide_win_rates)
         }
 

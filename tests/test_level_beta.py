@@ -298,3 +298,20 @@ def test_recurrent_train_uses_the_table() -> None:
         params[name] = th.cat([p.detach().flatten() for p in model.policy.parameters()])
     assert th.allclose(params["table"], params["scalar"], atol=1e-5)
     assert not th.allclose(params["table"], params["zero"], atol=1e-3)
+
+
+def test_each_level_decays_to_its_own_floor() -> None:
+    """``level_final_beta``: a watched level's β ends at its floor (the others at ``final_beta``), never above the
+    initial β; floors for levels that are not watched, or without per_level, are refused by name."""
+    cb = _per_level(guide_win_rates={1: 1.0, 2: 0.5, 3: 0.5}, decay_steps=200, level_final_beta={1: 0.25, "2": 0.5})
+    for _ in range(5):
+        _rollout(cb, [(1, True)] * 10 + [(2, True)] * 10 + [(3, True)] * 10)
+    assert cb.model.iobc_level_beta == {1: 0.25, 2: 0.5, 3: 0.0} and cb.model.iobc_beta == 0.0
+    with pytest.raises(ValueError, match="level 7 is not one of the watched levels"):
+        _per_level(level_final_beta={7: 0.1})
+    with pytest.raises(ValueError, match="per_level is False"):
+        BetaScheduleCallback(decay_steps=100, schedule="adaptive", guide_win_rates=GUIDES, level_final_beta={1: 0.1})
+    with pytest.raises(ValueError, match=r"level_final_beta\[1\]=3.0 must not exceed initial_beta=2.0"):
+        _per_level(level_final_beta={1: 3.0}, initial_beta=2.0)
+    with pytest.raises(ValueError, match=r"level_final_beta\[1\] must be a finite number"):
+        _per_level(level_final_beta={1: -1})
