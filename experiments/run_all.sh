@@ -156,3 +156,10 @@ $PY experiments/level3_diagnosis.py curves experiments/out/main_start3 --out exp
 # cp experiments/out/distill_adaptive/eval/{expert,rule}_* experiments/out/distill_per_level/eval/)
 $PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
   --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 --out experiments/out/distill_per_level
+# ... with a floor of 0.25 on every level's beta (experts and their evaluations copied the same way)
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
+  --final-beta 0.25 --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 --out experiments/out/distill_per_level_floor
+# ... and the floor on levels 1, 2, 4 and 5 only (level 3's guide is one the student must outgrow)
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
+  --level-final-beta 1=0.25 2=0.25 4=0.25 5=0.25 --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 \
+  --out experiments/out/distill_per_level_floor12_45
