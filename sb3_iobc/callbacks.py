@@ -7,6 +7,7 @@ Both keep their state ON THE MODEL (``model.iobc_beta*``, ``model.curriculum_sta
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping, Sequence
 from statistics import NormalDist
 from typing import Any
@@ -89,26 +90,47 @@ def level_match(
     }
 
 
+def check_level_beta(level_beta: Any, name: str = "iobc_level_beta") -> dict[int, float] | None:
+    """A per-level β table (``iobc_level_beta``, ``level_final_beta``) as ``{level: β}`` with levels >= 1 and finite
+    β >= 0 (``None`` stays ``None``), or a ValueError that names ``name`` and the bad entry. Levels may be strings of
+    digits (YAML, JSON, a saved model); 0 is kept for "no level", the steps whose info names none."""
+    if level_beta is None:
+        return None
+    if not isinstance(level_beta, Mapping):
+        raise ValueError(f"{name} must be a mapping {{level: beta}}, got {level_beta!r}")
+    checked: dict[int, float] = {}
+    for level, beta in level_beta.items():
+        if isinstance(level, str) and level.strip().isdigit():
+            key = int(level)
+        elif isinstance(level, int | np.integer) and not isinstance(level, bool):
+            key = int(level)
+        else:
+            key = 0
+        if key < 1:
+            raise ValueError(f"{name}: levels must be integers >= 1, got {level!r}")
+        if key in checked:
+            raise ValueError(f"{name}: level {key} is named twice ({level!r})")
+        if isinstance(beta, bool) or not isinstance(beta, numbers.Real) or not math.isfinite(float(beta)) or beta < 0:
+            raise ValueError(f"{name}[{level!r}] must be a finite number >= 0, got {beta!r}")
+        checked[key] = float(beta)
+    return checked
+
+
 def _check_level_final_beta(
     level_final_beta: Any, per_level: bool, watched: Mapping[int, float], initial_beta: float | None
 ) -> dict[int, float]:
-    """``level_final_beta`` as ``{level: floor}`` for watched levels, or a ValueError that names the bad entry."""
+    """``level_final_beta`` as ``{level: floor}`` for watched levels (:func:`check_level_beta`, then the watched levels
+    and ``initial_beta``), or a ValueError that names the bad entry."""
     if level_final_beta is None:
         return {}
     if not per_level:
         raise ValueError("level_final_beta is per_level=True's (a floor per level's own clock); per_level is False")
-    if not isinstance(level_final_beta, Mapping):
-        raise ValueError(f"level_final_beta must be a mapping {{level: beta}}, got {level_final_beta!r}")
-    floors: dict[int, float] = {}
-    for level, value in level_final_beta.items():
-        key = int(level) if isinstance(level, int | str) and str(level).strip().isdigit() else 0
-        if key not in watched:
+    floors = check_level_beta(level_final_beta, "level_final_beta") or {}
+    for level, value in floors.items():
+        if level not in watched:
             raise ValueError(f"level_final_beta: level {level!r} is not one of the watched levels {sorted(watched)}")
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
-            raise ValueError(f"level_final_beta[{level!r}] must be a finite number >= 0, got {value!r}")
         if initial_beta is not None and value > initial_beta:
             raise ValueError(f"level_final_beta[{level!r}]={value!r} must not exceed initial_beta={initial_beta!r}")
-        floors[key] = float(value)
     return floors
 
 
@@ -320,9 +342,8 @@ class BetaScheduleCallback(BaseCallback):
     def _apply(self) -> None:
         self.model.iobc_beta = self.current_beta()  # type: ignore[attr-defined]
         if self.per_level:  # over the model's table: levels the callback does not watch keep their entries
-            own = getattr(self.model, "iobc_level_beta", None) or {}
-            table = {int(k): float(v) for k, v in own.items()}
-            self.model.iobc_level_beta = {**table, **self.current_level_beta()}  # type: ignore[attr-defined]
+            own = check_level_beta(getattr(self.model, "iobc_level_beta", None)) or {}
+            self.model.iobc_level_beta = {**own, **self.current_level_beta()}  # type: ignore[attr-defined]
 
     def windows(self) -> dict[int, list[float]]:
         """``adaptive``: the agent's recent outcomes per watched level (oldest first)."""

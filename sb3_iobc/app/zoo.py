@@ -43,9 +43,8 @@ from stable_baselines3.common.callbacks import (
     StopTrainingOnMaxEpisodes,
 )
 
-from sb3_iobc.callbacks import BetaScheduleCallback, CurriculumCallback
+from sb3_iobc.callbacks import BetaScheduleCallback, CurriculumCallback, check_level_beta
 from sb3_iobc.common import distributed
-from sb3_iobc.common.iobc import check_level_beta
 from sb3_iobc.iobc_ff import IOBCA2C, IOBCPPO, IOBCMaskablePPO
 from sb3_iobc.iobc_ppo import IOBCRecurrentPPO
 from sb3_iobc.tensorboard import DashboardCallback

@@ -41,8 +41,6 @@ adds it to its loss; the feed-forward hook joins its gradient exactly as the gui
 
 from __future__ import annotations
 
-import math
-import numbers
 import warnings
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping
@@ -54,7 +52,7 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 
-from sb3_iobc.callbacks import TIME_SCHEDULES, beta_at
+from sb3_iobc.callbacks import TIME_SCHEDULES, beta_at, check_level_beta
 from sb3_iobc.common import distributed
 from sb3_iobc.common.demonstrations import Demonstrations, DemonstrationSampler, demonstration_log_prob
 from sb3_iobc.common.guides import as_action_space_element
@@ -74,32 +72,6 @@ def info_level(value: Any) -> int:
     if isinstance(value, float | np.floating) and level != value:
         return 0
     return level if level >= 1 else 0
-
-
-def check_level_beta(level_beta: Any) -> dict[int, float] | None:
-    """``iobc_level_beta`` as ``{level: β}`` with levels >= 1 and finite β >= 0 (``None`` stays ``None``), or a
-    ValueError that names the bad entry. Levels may be strings of digits (YAML, JSON, a saved model); 0 is kept for
-    "no level", the steps whose info names none."""
-    if level_beta is None:
-        return None
-    if not isinstance(level_beta, Mapping):
-        raise ValueError(f"iobc_level_beta must be a mapping {{level: beta}}, got {level_beta!r}")
-    checked: dict[int, float] = {}
-    for level, beta in level_beta.items():
-        if isinstance(level, str) and level.strip().isdigit():
-            key = int(level)
-        elif isinstance(level, int | np.integer) and not isinstance(level, bool):
-            key = int(level)
-        else:
-            key = 0
-        if key < 1:
-            raise ValueError(f"iobc_level_beta: levels must be integers >= 1, got {level!r}")
-        if key in checked:
-            raise ValueError(f"iobc_level_beta: level {key} is named twice ({level!r})")
-        if isinstance(beta, bool) or not isinstance(beta, numbers.Real) or not math.isfinite(float(beta)) or beta < 0:
-            raise ValueError(f"iobc_level_beta[{level!r}] must be a finite number >= 0, got {beta!r}")
-        checked[key] = float(beta)
-    return checked
 
 
 class IOBCMixin:
