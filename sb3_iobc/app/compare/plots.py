@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 
 from sb3_iobc.app.compare.files import atomic_file
-from sb3_iobc.app.compare.summary import reached
 
 COLORS = {"iobc": "tab:blue", "baseline": "tab:green", "iobc_repeating": "tab:purple",
           "decay_short": "tab:red", "decay_long": "tab:green",
@@ -96,8 +95,9 @@ def plot(runs: list[dict[str, Any]], out: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.8))
     for name in ("iobc", "baseline"):
         for n, run in enumerate(by_variant.get(name, [])):
-            levels = sorted(int(k) for k in run["rows"][-1]["reached_at"]) if run["rows"] else []
-            steps = [reached(run, k) for k in levels] + [run["timesteps"]]
+            unlocked = run["rows"][-1]["reached_at"] if run["rows"] else {}
+            levels = sorted(int(k) for k in unlocked)
+            steps = [int(unlocked[str(k)]) for k in levels] + [run["timesteps"]]
             ax.step(steps, [*levels, levels[-1]] if levels else [], where="post", color=COLORS[name], alpha=0.8,
                     label=name if n == 0 else None)  # fmt: skip
     ax.set_xlabel("environment steps")
