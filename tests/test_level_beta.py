@@ -16,7 +16,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_iobc import IOBCA2C, IOBCPPO, BetaScheduleCallback, IOBCRecurrentPPO
+from sb3_iobc import IOBCA2C, IOBCPPO, BetaScheduleCallback, IOBCMaskablePPO, IOBCRecurrentPPO
 from sb3_iobc.callbacks import level_match
 from sb3_iobc.common.guides import GuideWrapper
 from sb3_iobc.common.iobc import check_level_beta, info_level
@@ -163,11 +163,25 @@ def test_a_guide_tables_level_reaches_every_guided_step() -> None:
         bare.learn(64)
 
 
+class _NoGuideEnv(GuidedIdentityEnv):
+    def _info(self) -> dict[str, Any]:
+        return {}
+
+
+def test_the_no_guide_warning_names_the_table_that_asked_for_guides() -> None:
+    """β = 0 with a positive table: the first rollout without a guide warns, naming the table (not only iobc_beta=0)."""
+    model = IOBCPPO("MlpPolicy", make_vec_env(_NoGuideEnv, n_envs=2, seed=0), iobc_beta=0.0,
+                    iobc_level_beta={2: 0.5}, **_kwargs(IOBCPPO))  # fmt: skip
+    with pytest.warns(UserWarning, match=r"iobc_beta=0, iobc_level_beta=\{2: 0\.5\} but no observation"):
+        model.learn(64)
+
+
 # ---------------------------------------------------------------------------------------------- the loss
-@pytest.mark.parametrize("cls", [IOBCPPO, IOBCA2C], ids=lambda c: c.__name__)
+@pytest.mark.parametrize("cls", [IOBCPPO, IOBCMaskablePPO, IOBCA2C], ids=lambda c: c.__name__)
 def test_feed_forward_gradient_is_the_parents_plus_each_steps_beta_times_its_own(cls: type) -> None:
     """Per minibatch: the parent's gradient plus ∇ mean_i(β_i · -log π(a_guide_i|s_i)) over the guided rows, β_i from
-    the row's level (levels 1-2 at 0.7 and 0.2, level 3 not in the table: ``iobc_beta``)."""
+    the row's level (levels 1-2 at 0.7 and 0.2, level 3 not in the table: ``iobc_beta``); for MaskablePPO under the
+    step's masks, a guide the masks forbid left out of the mean as at one scalar β."""
     model = cls("MlpPolicy", _env(cls, episode_length=5), iobc_beta=0.9, seed=0, max_grad_norm=1e9,
                 **_kwargs(cls, n_epochs=1, batch_size=32))  # fmt: skip
     _collect(model)
@@ -175,6 +189,11 @@ def test_feed_forward_gradient_is_the_parents_plus_each_steps_beta_times_its_own
     rng = np.random.default_rng(0)
     buffer.guide_levels[:] = rng.integers(1, 4, buffer.guide_levels.shape)
     buffer.has_guide[rng.random(buffer.has_guide.shape) < 0.25] = 0.0
+    masked = cls is IOBCMaskablePPO
+    if masked:  # a third of the guides the action the step's masks forbid
+        forbidden = (buffer.observations.argmax(-1) + 1) % 4
+        swap = rng.random(forbidden.shape) < 0.3
+        buffer.guide_actions[..., 0] = np.where(swap, forbidden, buffer.guide_actions[..., 0])
     table = {1: 0.7, 2: 0.2}
     model.iobc_beta, model.iobc_level_beta = 0.0, {1: 0.0, 2: 0.0}
     g0, _ = _gradients_of_train(model, buffer, seed=5)
@@ -191,10 +210,13 @@ def test_feed_forward_gradient_is_the_parents_plus_each_steps_beta_times_its_own
     for k in range(len(gb)):
         rows = order[k * batch : (k + 1) * batch]
         model.policy.optimizer.zero_grad()
-        log_prob = model.policy.get_distribution(th.as_tensor(flat.observations[rows])).log_prob(
-            th.as_tensor(flat.guide_actions[rows]).long().flatten()
-        )
-        usable = th.as_tensor(flat.has_guide[rows] > 0)
+        obs = th.as_tensor(flat.observations[rows])
+        dist = model.policy.get_distribution(obs, action_masks=flat.action_masks[rows]) if masked else (
+            model.policy.get_distribution(obs))  # fmt: skip
+        log_prob = dist.log_prob(th.as_tensor(flat.guide_actions[rows]).long().flatten())
+        usable = th.as_tensor(flat.has_guide[rows] > 0) & (log_prob > -1e6)
+        if masked:
+            assert (th.as_tensor(flat.has_guide[rows] > 0) & ~usable).any()  # forbidden guides were there
         (-(betas[rows][usable] * log_prob[usable]).mean()).backward()
         for p, a, b in zip(model.policy.parameters(), g0[k], gb[k], strict=True):
             direct = th.zeros_like(p) if p.grad is None else p.grad

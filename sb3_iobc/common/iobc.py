@@ -418,8 +418,11 @@ class IOBCMixin:
                 if self.demonstrations is None
                 else "learns from its demonstrations only (pass iobc_beta=0 if that is the plan)"
             )
+            weight = f"iobc_beta={self.iobc_beta:g}"  # a table can be what makes β positive: name it too
+            if self._level_beta():
+                weight += f", iobc_level_beta={self._level_beta()}"
             warnings.warn(
-                f"{type(self).__name__}: iobc_beta={self.iobc_beta:g} but no observation of the first rollout came with "
+                f"{type(self).__name__}: {weight} but no observation of the first rollout came with "
                 f"a guide action in info[{self.guide_key!r}]{invalid}, so it {teaches}. "
                 "Put the guide's actions there (sb3_iobc.GuideWrapper does it for any env) or pass the env's key as "
                 "guide_key.",
