@@ -472,3 +472,24 @@ def test_an_arms_curriculum_arguments_reach_its_curriculum_callback() -> None:
     shared, plain = kwargs("consistent_short_share"), kwargs("consistent_short")
     assert shared["guided_share"] == 0.7 and "guided_share" not in plain
     assert shared["initial_levels"] == plain["initial_levels"] == 3 and shared["window"] == plain["window"]
+
+
+def test_an_arm_whose_callback_is_missing_or_misnamed_is_refused(tmp_path, monkeypatch) -> None:
+    """An arm's callback arguments are merged after the config check: a name its callback does not take, or an
+    entry without that callback (they would be dropped without a word), are ConfigErrors naming the arm."""
+    from sb3_iobc.app.compare import variants
+
+    config = tmp_path / "plain.yml"  # the ppo_lstm entry without its CurriculumCallback
+    config.write_text(
+        f"{ENV}:\n  policy: MultiInputLstmPolicy\n  n_envs: 1\n  n_steps: 16\n  batch_size: 16\n  n_timesteps: 64\n"
+    )
+    with pytest.raises(ConfigError, match=r"the arm 'consistent_short_share'.s curriculum arguments given, but the "
+                                          "entry has no CurriculumCallback"):  # fmt: skip
+        hyperparameters(RunSpec("consistent_short_share", 0, 64, ENV, "unused", config=str(config)))
+    with pytest.raises(ConfigError, match="decay_fraction given, but the entry has no BetaScheduleCallback"):
+        hyperparameters(RunSpec("iobc", 0, 64, ENV, "unused", config=str(config)))
+    typo = variants.Variant("typo", "iobc_ppo_lstm", curriculum=(("guided_shares", 0.7),))
+    monkeypatch.setitem(variants.VARIANTS, "typo", typo)  # the runner's table is the same dict
+    with pytest.raises(ConfigError, match=r"arm 'typo': curriculum names \['guided_shares'\], which "
+                                          "CurriculumCallback does not take"):  # fmt: skip
+        hyperparameters(RunSpec("typo", 0, 64, ENV, "unused"))

@@ -184,25 +184,42 @@ def hyperparameters(spec: RunSpec) -> dict[str, Any]:
     hp = check_hyperparams(hp, variant.algo, where)
     _check_env_keys(hp, where)
     callbacks = []
-    has_curriculum = False
+    found: set[type] = set()
     for name, kwargs in class_entries(hp.get("callback")):
         cls = resolve_name(name, f"{where}: callback")
         if issubclass(cls, DashboardCallback):
             continue  # images are for people; the comparison records numbers
         if issubclass(cls, BetaScheduleCallback):
-            kwargs = {**kwargs, **dict(variant.beta_schedule)}  # the arm's own schedule over the config's
+            found.add(BetaScheduleCallback)
+            kwargs = {**kwargs, **_arm_arguments(variant.beta_schedule, cls, variant.name, "beta_schedule")}
             if variant.decay_fraction is not None:
                 kwargs["decay_steps"] = decay_steps(variant.decay_fraction, spec.timesteps)
         if issubclass(cls, CurriculumCallback):
-            has_curriculum = True
-            kwargs = {**kwargs, **dict(variant.curriculum)}  # the arm's own curriculum arguments over the config's
+            found.add(CurriculumCallback)
+            kwargs = {**kwargs, **_arm_arguments(variant.curriculum, cls, variant.name, "curriculum")}
             if spec.initial_levels is not None:
                 kwargs = {**kwargs, "initial_levels": spec.initial_levels}
         callbacks.append({name: kwargs})
-    if spec.initial_levels is not None and not has_curriculum:
-        raise ConfigError(f"{where}: initial_levels={spec.initial_levels} given, but the entry has no CurriculumCallback")
+    # What the arm or the run asks of a callback the entry does not have would otherwise be dropped without a word.
+    wanted = {
+        CurriculumCallback: [f"initial_levels={spec.initial_levels}"] * (spec.initial_levels is not None)
+        + [f"the arm {variant.name!r}'s curriculum arguments"] * bool(variant.curriculum),
+        BetaScheduleCallback: [f"the arm {variant.name!r}'s beta_schedule arguments"] * bool(variant.beta_schedule)
+        + [f"the arm {variant.name!r}'s decay_fraction"] * (variant.decay_fraction is not None),
+    }
+    for cls, asks in wanted.items():
+        if asks and cls not in found:
+            raise ConfigError(f"{where}: {' and '.join(asks)} given, but the entry has no {cls.__name__}")
     hp["callback"] = callbacks
     return hp
+
+
+def _arm_arguments(arguments: tuple[tuple[str, Any], ...], cls: type, arm: str, field_name: str) -> dict[str, Any]:
+    """An arm's arguments for ``cls``, every name checked against its signature (they bypass the config check)."""
+    unknown = sorted(set(dict(arguments)) - _parameters(cls))
+    if unknown:
+        raise ConfigError(f"arm {arm!r}: {field_name} names {unknown}, which {cls.__name__} does not take")
+    return dict(arguments)
 
 
 def _parameters(cls: type, *skip: str) -> set[str]:
