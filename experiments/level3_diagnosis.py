@@ -317,6 +317,96 @@ def instrumented_run(guide_name: str, seed: int, steps: int, out: Path) -> dict[
     return record
 
 
+def policy_run(variant: str, seed: int, steps: int, initial_levels: int | None, out: Path) -> dict[str, Any]:
+    """One compare run of ``variant`` (built by compare's :func:`~sb3_iobc.app.compare.runner.build`), instrumented.
+
+    Its rows extend ``sb3-iobc compare``'s (``steps``, ``max_level``, ``win_rates``, ``beta``) with, per rollout and
+    per level, the policy's **entropy** as the mean negative log-likelihood of the sentences it sampled (an unbiased
+    estimate of the entropy of the whole autoregressive sentence distribution, masks included, read from the
+    rollout's ``log_probs``; ``nll``, with the step counts ``nll_steps``), and on level 3 its **agreement with the
+    consistent flanking guide**, whether or not the run is guided: a shadow ``ConsistentFlankingAttackAgent`` per env
+    labels every level-3 observation, and a step agrees when the sampled sentence equals that label token for token
+    (``agree3`` of ``agree3_steps``). So the unguided baseline and IOBC are measured against the same labels.
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from rule_agents import ConsistentFlankingAttackAgent
+    from sb3_iobc.app.compare.runner import RunSpec, build
+
+    spec = RunSpec(variant, seed, steps, "ReLeGSim-Small-v0", str(out), initial_levels=initial_levels)
+    model, callbacks, curriculum = build(spec)
+    venv = model.get_env()
+    while hasattr(venv, "venv"):
+        venv = venv.venv
+    envs = [e.unwrapped for e in venv.envs]
+
+    class Instruments(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.rows: list[dict[str, Any]] = []
+            self.shadows: list[tuple[Any, Any] | None] = [None] * len(envs)  # (the sim it watches, the guide)
+            self.labels: list[np.ndarray | None] = [None] * len(envs)
+            self._clear()
+
+        def _clear(self) -> None:
+            self.nll: dict[int, list[float]] = {}
+            self.agree = self.agree_steps = 0
+
+        def _label(self, i: int, env: Any) -> None:
+            """The shadow guide's sentence for env i's observation now (None off level 3)."""
+            sim = env.sim
+            if sim is None or sim.level.index != LEVEL or sim.outcome is not None:
+                self.shadows[i], self.labels[i] = None, None
+                return
+            if self.shadows[i] is None or self.shadows[i][0] is not sim:
+                guide = ConsistentFlankingAttackAgent(env.language)
+                guide.reset(sim)
+                self.shadows[i] = (sim, guide)
+            self.labels[i] = np.asarray(self.shadows[i][1].act(sim), dtype=np.int64)
+
+        def _on_training_start(self) -> None:
+            for i, env in enumerate(envs):
+                self._label(i, env)
+
+        def _on_step(self) -> bool:
+            infos = self.locals["infos"]
+            nll = -self.locals["log_probs"].detach().cpu().numpy().reshape(-1)
+            actions = np.asarray(self.locals["actions"]).reshape(len(envs), -1)
+            for i, env in enumerate(envs):
+                level = int(infos[i].get("level", 0))  # a final info still names the finished episode's level
+                self.nll.setdefault(level, []).append(float(nll[i]))
+                label = self.labels[i]
+                if level == LEVEL and label is not None:
+                    self.agree += int(np.array_equal(actions[i], label))
+                    self.agree_steps += 1
+                self._label(i, env)
+            return True
+
+        def _on_rollout_end(self) -> None:
+            self.rows.append({
+                "steps": int(self.model.num_timesteps), "max_level": curriculum.max_level,
+                "performance_index": curriculum.performance_index(),
+                "win_rates": {str(k): v for k, v in curriculum.win_rates().items()},
+                "reached_at": dict(curriculum.state["reached_at"]), "beta": float(getattr(self.model, "iobc_beta", 0.0)),
+                "nll": {str(k): float(np.mean(v)) for k, v in sorted(self.nll.items())},
+                "nll_steps": {str(k): len(v) for k, v in sorted(self.nll.items())},
+                "agree3": self.agree, "agree3_steps": self.agree_steps,
+            })  # fmt: skip
+            self._clear()
+
+    instruments = Instruments()
+    started = time.perf_counter()
+    model.learn(steps, callback=[*callbacks, instruments])
+    from sb3_iobc.app.compare.variants import VARIANTS
+
+    record = {"variant": variant, "paper": VARIANTS[variant].paper, "seed": seed, "timesteps": steps,
+              "initial_levels": initial_levels,
+              "env_id": spec.env_id, "wall_s": round(time.perf_counter() - started, 1), "rows": instruments.rows}  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{spec.stem}.json").write_text(json.dumps(record, default=str))
+    return record
+
+
 def plot_run(run_path: Path, reference_path: Path, out: Path) -> None:
     """An instrumented run against a recorded compare run of the same seed: level 3's win rate and β (top), the
     run's level-3 agreement with its guide and the shadow original guide's stale-label share per rollout (bottom)."""
@@ -366,6 +456,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--steps", type=int, default=30_000)
     run.add_argument("--out", type=Path, default=Path("experiments/out/level3_diagnosis/runs"))
+    pol = sub.add_parser("policy-run", help="one compare run of any arm with per-level entropy and level-3 agreement")
+    pol.add_argument("--variant", default="consistent_short")
+    pol.add_argument("--seed", type=int, default=0)
+    pol.add_argument("--steps", type=int, default=80_000)
+    pol.add_argument("--initial-levels", type=int, default=3)
+    pol.add_argument("--out", type=Path, default=Path("experiments/out/level3_diagnosis/policy"))
     pr = sub.add_parser("plot-run", help="an instrumented run against a recorded compare run of the same seed")
     pr.add_argument("run_json", type=Path)
     pr.add_argument("reference_json", type=Path)
@@ -382,6 +478,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         record = instrumented_run(args.guide, args.seed, args.steps, args.out)
         print(f"{record['variant']} s{args.seed}: {record['wall_s']} s, {len(record['rows'])} rollouts")
+        return 0
+    if args.command == "policy-run":
+        stem = f"{args.variant}_s{args.seed}_start{args.initial_levels}"
+        if (args.out / f"{stem}.json").exists():  # resumable: a finished run is kept
+            print(f"{stem}: done already")
+            return 0
+        record = policy_run(args.variant, args.seed, args.steps, args.initial_levels, args.out)
+        print(f"{stem}: {record['wall_s']} s, {len(record['rows'])} rollouts")
         return 0
     print(curves(args.folders, args.out) if args.command == "curves" else labels(args.episodes, args.out))
     return 0

@@ -458,6 +458,8 @@ def test_an_arms_beta_schedule_reaches_its_beta_callback() -> None:
     assert adaptive["schedule"] == "adaptive" and adaptive["decay_steps"] == linear["decay_steps"] == 15000
     assert adaptive["guide_win_rates"][3] == pytest.approx(0.52)
     assert "schedule" not in linear or linear["schedule"] != "adaptive"
+    floor = kwargs("consistent_short_floor")  # a floor instead of 0, the decay length of consistent_short
+    assert floor["final_beta"] == 0.25 and floor["decay_steps"] == kwargs("consistent_short")["decay_steps"] == 7500
 
 
 def test_an_arms_curriculum_arguments_reach_its_curriculum_callback() -> None:

@@ -79,6 +79,11 @@ EXTRA = (
             env_kwargs=(("guides", CONSISTENT_GUIDES),), curriculum=(("guided_share", 0.7),),
             paper="IOBC as consistent_short, with the guided levels 1-3 kept at 70 % of the episodes once unguided "
                   "levels open (level 3 at 35 % instead of 30 % / 20 %; not in the paper)"),
+    Variant("consistent_short_floor", "iobc_ppo_lstm", beta=2.0, decay_fraction=0.25,
+            env_kwargs=(("guides", CONSISTENT_GUIDES),), beta_schedule=(("final_beta", 0.25),),
+            paper="IOBC as consistent_short, with β decayed to a floor of 0.25 instead of 0 and held there (the "
+                  "guided levels keep a cloning term against the drift of the sentence distribution after the "
+                  "hand-over; not in the paper)"),
     Variant("adaptive_consistent", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", CONSISTENT_GUIDES),),
             beta_schedule=ADAPTIVE_SCHEDULE,
             paper="IOBC as adaptive_beta, with level 3's consistent flanking guide as in iobc_consistent (not in the "
