@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from torch import __version__ as torch_version_string
 
 from sb3_iobc.app import compare
 from sb3_iobc.app.cli import main as cli
@@ -28,6 +29,12 @@ from sb3_iobc.app.zoo import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = "ReLeGSim-Small-v0"
+
+
+def torch_version() -> str:
+    return str(torch_version_string)
+
+
 # Rollouts of 32 env steps and one epoch: every test here trains a few rollouts only.
 SMALL = ["n_envs:1", "n_steps:32", "batch_size:32", "n_epochs:1"]
 SMALL_HP: dict[str, Any] = {"n_envs": 1, "n_steps": 32, "batch_size": 32, "n_epochs": 1}
@@ -234,6 +241,8 @@ def test_a_torn_checkpoint_falls_back_to_the_previous_one(tmp_path: Path, monkey
     assert "resumed from baseline_s0.ckpt.prev.zip at 64 steps" in message
     assert _steps(files.result) == [32, 64, 96, 128, 160]  # no row lost, none twice
     assert _leftovers(tmp_path) == []
+    versions = json.loads(files.result.read_text())["versions"]  # which installation drew this seed's curve
+    assert versions["PyTorch"] == torch_version() and {"Numpy", "Gymnasium", "sb3-contrib", "numba"} <= set(versions)
 
 
 def test_rows_behind_their_checkpoint_are_never_resumed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

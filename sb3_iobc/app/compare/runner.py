@@ -291,6 +291,24 @@ def build(spec: RunSpec) -> tuple[Any, list[Any], Any]:
     return model, callbacks, curriculum
 
 
+def software_versions() -> dict[str, str]:
+    """What a run's numbers depend on beyond its spec: SB3's own system report (OS, Python, SB3, PyTorch, NumPy,
+    Gymnasium...) plus the packages it does not name. Kept in each result, because a fresh install with newer patch
+    releases replays a seed only for its first few updates (docs/results.md): a seed's curve is one draw, and the
+    versions say which installation drew it."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from stable_baselines3.common.utils import get_system_info
+
+    versions = {k: str(v) for k, v in get_system_info(print_info=False)[0].items()}
+    for package in ("sb3-contrib", "rl_zoo3", "numba", "sb3-iobc"):
+        try:
+            versions[package] = version(package)
+        except PackageNotFoundError:
+            continue
+    return versions
+
+
 # ---------------------------------------------------------------------------------------------- checkpoints
 class _DamagedCheckpoint(Exception):
     """The file cannot be what :func:`save_checkpoint` wrote (torn, truncated, or rows that disagree with it)."""
@@ -527,6 +545,7 @@ def run_one(spec: RunSpec) -> str:
         "hyperparams_override": spec.extra,
         "initial_levels": spec.initial_levels,
         "wall_s": round(time.time() - started, 1),
+        "versions": software_versions(),
         "rows": rows,
     }
     files.out.mkdir(parents=True, exist_ok=True)
