@@ -407,6 +407,49 @@ def policy_run(variant: str, seed: int, steps: int, initial_levels: int | None, 
     return record
 
 
+BINS = ((0, 10_000), (10_000, 20_000), (20_000, 40_000), (40_000, 60_000), (60_000, 80_200))
+"""Steps bins of :func:`policy_table`: for ``consistent_short`` (β decayed over 20 k of 80 k) β ≥ 1, 1 > β > 0, then
+β = 0 in three bins; the baseline is cut the same way."""
+
+
+def _binned(rows: list[dict[str, Any]], lo: int, hi: int) -> tuple[float, float, float]:
+    """Level 3's sentence entropy (step-weighted mean NLL), agreement with the consistent guide, mean windowed win rate."""
+    sel = [r for r in rows if lo < r["steps"] <= hi]
+    n = sum(r["nll_steps"].get(str(LEVEL), 0) for r in sel)
+    nll = sum(r["nll"].get(str(LEVEL), 0.0) * r["nll_steps"].get(str(LEVEL), 0) for r in sel) / n if n else float("nan")
+    steps = sum(r["agree3_steps"] for r in sel)
+    agree = sum(r["agree3"] for r in sel) / steps if steps else float("nan")
+    wins = [r["win_rates"][str(LEVEL)] for r in sel if str(LEVEL) in r["win_rates"]]
+    return nll, agree, float(np.mean(wins)) if wins else float("nan")
+
+
+def policy_table(folder: Path) -> str:
+    """Per arm and seed of ``policy-run``'s records: level 3's entropy / agreement / win rate per step bin."""
+    runs = sorted((json.loads(p.read_text()) for p in folder.glob("*_s*_start*.json")),
+                  key=lambda r: (r["variant"] != "baseline", r["variant"], r["seed"]))  # fmt: skip
+    heads = " | ".join(f"{lo // 1000}-{min(hi, 80_000) // 1000} k" for lo, hi in BINS)
+    lines = [
+        "Level 3 per step bin: sentence entropy in nats (the mean NLL of the sampled sentences) / agreement with the "
+        "consistent flanking guide (per step, whole sentence) / mean windowed win rate.",
+        "",
+        f"| arm | seed | {heads} | final L3 | L4 unlocked at |",
+        "|---|---:|" + "---|" * len(BINS) + "---:|---:|",
+    ]
+    for run in runs:
+        cells = []
+        for lo, hi in BINS:
+            nll, agree, win = _binned(run["rows"], lo, hi)
+            cells.append(f"{nll:.2f} / {agree:.2f} / {win:.2f}")
+        last = run["rows"][-1]
+        unlocked = last["reached_at"].get("4")
+        final = last["win_rates"].get(str(LEVEL), 0.0)
+        lines.append(f"| `{run['variant']}` | {run['seed']} | {' | '.join(cells)} | {final:.2f} | "
+                     f"{'never' if unlocked is None else f'{int(unlocked):,}'} |")  # fmt: skip
+    text = "\n".join(lines) + "\n"
+    (folder / "policy.md").write_text(text)
+    return text
+
+
 def plot_run(run_path: Path, reference_path: Path, out: Path) -> None:
     """An instrumented run against a recorded compare run of the same seed: level 3's win rate and β (top), the
     run's level-3 agreement with its guide and the shadow original guide's stale-label share per rollout (bottom)."""
@@ -462,6 +505,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     pol.add_argument("--steps", type=int, default=80_000)
     pol.add_argument("--initial-levels", type=int, default=3)
     pol.add_argument("--out", type=Path, default=Path("experiments/out/level3_diagnosis/policy"))
+    pt = sub.add_parser("policy-table", help="the policy-run records of a folder as one table (policy.md)")
+    pt.add_argument("folder", type=Path)
     pr = sub.add_parser("plot-run", help="an instrumented run against a recorded compare run of the same seed")
     pr.add_argument("run_json", type=Path)
     pr.add_argument("reference_json", type=Path)
@@ -469,6 +514,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "plot-run":
         plot_run(args.run_json, args.reference_json, args.out)
+        return 0
+    if args.command == "policy-table":
+        print(policy_table(args.folder))
         return 0
     args.out.mkdir(parents=True, exist_ok=True)
     if args.command == "run":
