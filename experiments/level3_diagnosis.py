@@ -397,10 +397,11 @@ def policy_run(variant: str, seed: int, steps: int, initial_levels: int | None, 
     instruments = Instruments()
     started = time.perf_counter()
     model.learn(steps, callback=[*callbacks, instruments])
+    from sb3_iobc.app.compare.runner import software_versions
     from sb3_iobc.app.compare.variants import VARIANTS
 
     record = {"variant": variant, "paper": VARIANTS[variant].paper, "seed": seed, "timesteps": steps,
-              "initial_levels": initial_levels,
+              "initial_levels": initial_levels, "versions": software_versions(),
               "env_id": spec.env_id, "wall_s": round(time.perf_counter() - started, 1), "rows": instruments.rows}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{spec.stem}.json").write_text(json.dumps(record, default=str))
