@@ -163,3 +163,18 @@ $PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-st
 $PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
   --level-final-beta 1=0.25 2=0.25 4=0.25 5=0.25 --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 \
   --out experiments/out/distill_per_level_floor12_45
+# ... the floor on every level with the consistent level-3 guide; experts trained again in a fresh checkout (the zips
+# are not committed): with --expert-seed 0 they never learnt (sampled 0.04 on levels 4 and 5), so again with seed 1
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
+  --final-beta 0.25 --level3-guide consistent_flanking --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 \
+  --out experiments/out/distill_per_level_floor_consistent
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
+  --final-beta 0.25 --level3-guide consistent_flanking --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 \
+  --expert-seed 1 --out experiments/out/distill_per_level_floor_consistent_e1
+# Issue #21 §1: level 3 after the hand-over, instrumented (sentence entropy, agreement with the consistent guide), the
+# baseline and consistent_short replayed on this install, and the floor arm; each run is compare's, rows and all
+for v in baseline consistent_short consistent_short_floor; do for s in 0 1 2 3 4; do
+  $PY experiments/level3_diagnosis.py policy-run --variant $v --seed $s --steps 80000 --out experiments/out/level3_diagnosis/policy
+done; done
+$PY experiments/level3_diagnosis.py policy-table experiments/out/level3_diagnosis/policy
+$PY experiments/report.py --level3 experiments/out/level3_diagnosis/policy > experiments/out/level3_diagnosis/policy/tables.md
