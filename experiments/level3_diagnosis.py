@@ -328,11 +328,13 @@ def policy_run(variant: str, seed: int, steps: int, initial_levels: int | None, 
     labels every level-3 observation, and a step agrees when the sampled sentence equals that label token for token
     (``agree3`` of ``agree3_steps``). So the unguided baseline and IOBC are measured against the same labels.
     """
+    import torch as th
     from stable_baselines3.common.callbacks import BaseCallback
 
     from rule_agents import ConsistentFlankingAttackAgent
     from sb3_iobc.app.compare.runner import RunSpec, build
 
+    th.set_num_threads(1)  # as compare's run_one: the thread count can change float sums, and so the run
     spec = RunSpec(variant, seed, steps, "ReLeGSim-Small-v0", str(out), initial_levels=initial_levels)
     model, callbacks, curriculum = build(spec)
     venv = model.get_env()
@@ -428,6 +430,9 @@ def policy_table(folder: Path) -> str:
     """Per arm and seed of ``policy-run``'s records: level 3's entropy / agreement / win rate per step bin."""
     runs = sorted((json.loads(p.read_text()) for p in folder.glob("*_s*_start*.json")),
                   key=lambda r: (r["variant"] != "baseline", r["variant"], r["seed"]))  # fmt: skip
+    other = sorted({f"{r['variant']}_s{r['seed']}: {r['timesteps']}" for r in runs if r["timesteps"] != 80_000})
+    if other:  # the bins are those of an 80 k run with consistent_short's 20 k decay
+        raise SystemExit(f"policy-table bins 80 000-step runs; these are not: {other}")
     heads = " | ".join(f"{lo // 1000}-{min(hi, 80_000) // 1000} k" for lo, hi in BINS)
     lines = [
         "Level 3 per step bin: sentence entropy in nats (the mean NLL of the sampled sentences) / agreement with the "

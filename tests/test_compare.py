@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from torch import __version__ as torch_version_string
 
 from sb3_iobc.app import compare
 from sb3_iobc.app.cli import main as cli
@@ -29,10 +28,6 @@ from sb3_iobc.app.zoo import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = "ReLeGSim-Small-v0"
-
-
-def torch_version() -> str:
-    return str(torch_version_string)
 
 
 # Rollouts of 32 env steps and one epoch: every test here trains a few rollouts only.
@@ -242,7 +237,10 @@ def test_a_torn_checkpoint_falls_back_to_the_previous_one(tmp_path: Path, monkey
     assert _steps(files.result) == [32, 64, 96, 128, 160]  # no row lost, none twice
     assert _leftovers(tmp_path) == []
     versions = json.loads(files.result.read_text())["versions"]  # which installation drew this seed's curve
-    assert versions["PyTorch"] == torch_version() and {"Numpy", "Gymnasium", "sb3-contrib", "numba"} <= set(versions)
+    assert {"PyTorch", "Numpy", "Gymnasium", "Stable-Baselines3", "sb3-contrib", "rl_zoo3", "numba", "sb3-iobc"} <= set(
+        versions
+    )
+    assert all(isinstance(v, str) and v for v in versions.values())
 
 
 def test_rows_behind_their_checkpoint_are_never_resumed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -494,8 +492,9 @@ def test_an_arm_whose_callback_is_missing_or_misnamed_is_refused(tmp_path, monke
     config.write_text(
         f"{ENV}:\n  policy: MultiInputLstmPolicy\n  n_envs: 1\n  n_steps: 16\n  batch_size: 16\n  n_timesteps: 64\n"
     )
-    with pytest.raises(ConfigError, match=r"the arm 'consistent_short_share'.s curriculum arguments given, but the "
-                                          "entry has no CurriculumCallback"):  # fmt: skip
+    with pytest.raises(ConfigError, match="arm 'consistent_short_share': curriculum arguments given, but the entry has "
+                                          "no CurriculumCallback; arm 'consistent_short_share': decay_fraction given, "
+                                          "but the entry has no BetaScheduleCallback"):  # fmt: skip
         hyperparameters(RunSpec("consistent_short_share", 0, 64, ENV, "unused", config=str(config)))
     with pytest.raises(ConfigError, match="decay_fraction given, but the entry has no BetaScheduleCallback"):
         hyperparameters(RunSpec("iobc", 0, 64, ENV, "unused", config=str(config)))

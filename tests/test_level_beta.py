@@ -22,7 +22,7 @@ from sb3_iobc.common.guides import GuideWrapper
 from sb3_iobc.common.iobc import check_level_beta, info_level
 from sb3_iobc.common.safe_load import safe_load
 from tests.test_adaptive_beta import _FakeModel, _rollout
-from tests.test_iobc_algorithms import _collect, _env, _gradients_of_train, _kwargs
+from tests.test_iobc_algorithms import NoGuideEnv, _collect, _env, _gradients_of_train, _kwargs
 from tests.toy_envs import GuidedIdentityEnv
 
 GUIDES = {1: 1.0, 2: 0.5}
@@ -163,14 +163,9 @@ def test_a_guide_tables_level_reaches_every_guided_step() -> None:
         bare.learn(64)
 
 
-class _NoGuideEnv(GuidedIdentityEnv):
-    def _info(self) -> dict[str, Any]:
-        return {}
-
-
 def test_the_no_guide_warning_names_the_table_that_asked_for_guides() -> None:
     """β = 0 with a positive table: the first rollout without a guide warns, naming the table (not only iobc_beta=0)."""
-    model = IOBCPPO("MlpPolicy", make_vec_env(_NoGuideEnv, n_envs=2, seed=0), iobc_beta=0.0,
+    model = IOBCPPO("MlpPolicy", make_vec_env(NoGuideEnv, n_envs=2, seed=0), iobc_beta=0.0,
                     iobc_level_beta={2: 0.5}, **_kwargs(IOBCPPO))  # fmt: skip
     with pytest.warns(UserWarning, match=r"iobc_beta=0, iobc_level_beta=\{2: 0\.5\} but no observation"):
         model.learn(64)

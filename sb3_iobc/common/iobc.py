@@ -416,7 +416,7 @@ class IOBCMixin:
             teaches = (
                 f"trains as plain {self.iobc_parent_name}"
                 if self.demonstrations is None
-                else "learns from its demonstrations only (pass iobc_beta=0 if that is the plan)"
+                else "learns from its demonstrations only (pass iobc_beta=0 and no iobc_level_beta if that is the plan)"
             )
             weight = f"iobc_beta={self.iobc_beta:g}"  # a table can be what makes β positive: name it too
             if self._level_beta():

@@ -201,15 +201,16 @@ def hyperparameters(spec: RunSpec) -> dict[str, Any]:
                 kwargs = {**kwargs, "initial_levels": spec.initial_levels}
         callbacks.append({name: kwargs})
     # What the arm or the run asks of a callback the entry does not have would otherwise be dropped without a word.
-    wanted = {
+    asked = {
         CurriculumCallback: [f"initial_levels={spec.initial_levels}"] * (spec.initial_levels is not None)
-        + [f"the arm {variant.name!r}'s curriculum arguments"] * bool(variant.curriculum),
-        BetaScheduleCallback: [f"the arm {variant.name!r}'s beta_schedule arguments"] * bool(variant.beta_schedule)
-        + [f"the arm {variant.name!r}'s decay_fraction"] * (variant.decay_fraction is not None),
+        + [f"arm {variant.name!r}: curriculum arguments"] * bool(variant.curriculum),
+        BetaScheduleCallback: [f"arm {variant.name!r}: beta_schedule arguments"] * bool(variant.beta_schedule)
+        + [f"arm {variant.name!r}: decay_fraction"] * (variant.decay_fraction is not None),
     }
-    for cls, asks in wanted.items():
-        if asks and cls not in found:
-            raise ConfigError(f"{where}: {' and '.join(asks)} given, but the entry has no {cls.__name__}")
+    missing = [f"{', '.join(asks)} given, but the entry has no {cls.__name__}" for cls, asks in asked.items()
+               if asks and cls not in found]  # fmt: skip
+    if missing:
+        raise ConfigError(f"{where}: {'; '.join(missing)}")
     hp["callback"] = callbacks
     return hp
 
@@ -293,9 +294,10 @@ def build(spec: RunSpec) -> tuple[Any, list[Any], Any]:
 
 def software_versions() -> dict[str, str]:
     """What a run's numbers depend on beyond its spec: SB3's own system report (OS, Python, SB3, PyTorch, NumPy,
-    Gymnasium...) plus the packages it does not name. Kept in each result, because a fresh install with newer patch
-    releases replays a seed only for its first few updates (docs/results.md): a seed's curve is one draw, and the
-    versions say which installation drew it."""
+    Gymnasium...) plus the packages it does not name. Kept in each result, because another installation replays a
+    seed only for its first few updates (docs/results.md): a seed's curve is one draw, and the versions say which
+    installation drew it. Taken when the run finishes (a run resumed elsewhere records the installation that finished
+    it); sb3-iobc's own version does not name a commit."""
     from importlib.metadata import PackageNotFoundError, version
 
     from stable_baselines3.common.utils import get_system_info
