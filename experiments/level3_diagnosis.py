@@ -241,6 +241,14 @@ def labels(episodes: int, out: Path) -> str:
 
 
 # ---------------------------------------------------------------------------------------------------- run
+def _base_envs(model: Any) -> list[Any]:
+    """The unwrapped envs of a model built by compare (a DummyVecEnv under its VecEnv wrappers)."""
+    venv = model.get_env()
+    while hasattr(venv, "venv"):
+        venv = venv.venv
+    return [e.unwrapped for e in venv.envs]
+
+
 def instrumented_run(guide_name: str, seed: int, steps: int, out: Path) -> dict[str, Any]:
     """One curriculum run of compare's ``iobc`` arm on ReLeGSim-Small with level 3 guided by ``guide_name``.
 
@@ -259,10 +267,7 @@ def instrumented_run(guide_name: str, seed: int, steps: int, out: Path) -> dict[
     spec = RunSpec("iobc", seed, steps, "ReLeGSim-Small-v0", str(out), extra=extra,
                    trusted_modules=("level3_diagnosis",) if extra else ())  # fmt: skip
     model, callbacks, curriculum = build(spec)
-    venv = model.get_env()
-    while hasattr(venv, "venv"):
-        venv = venv.venv
-    envs = [e.unwrapped for e in venv.envs]
+    envs = _base_envs(model)
 
     class Instruments(BaseCallback):
         def __init__(self) -> None:
@@ -337,10 +342,7 @@ def policy_run(variant: str, seed: int, steps: int, initial_levels: int | None, 
     th.set_num_threads(1)  # as compare's run_one: the thread count can change float sums, and so the run
     spec = RunSpec(variant, seed, steps, "ReLeGSim-Small-v0", str(out), initial_levels=initial_levels)
     model, callbacks, curriculum = build(spec)
-    venv = model.get_env()
-    while hasattr(venv, "venv"):
-        venv = venv.venv
-    envs = [e.unwrapped for e in venv.envs]
+    envs = _base_envs(model)
 
     class Instruments(BaseCallback):
         def __init__(self) -> None:
