@@ -18,6 +18,13 @@ random valid sentence, and records at every step what the online guide answers a
 flank-phase steps whose label is the empty sentence although a unit is not on its way to its flank point: there
 the guide's answer depends on its memory (it spoke the flank order once, when it assigned the points), not on the
 state, so IOBC is taught "say nothing" in states where the guide itself would be flanking. ``labels.md``.
+
+``policy-run`` is one ``sb3-iobc compare`` run of any arm (its rows equal compare's) with level 3's sentence entropy
+and its agreement with a shadow consistent guide recorded per rollout, and ``policy-table`` their table per step bin
+(``policy.md``; docs/results.md, "What the agent does on level 3 after β = 0"):
+
+    python experiments/level3_diagnosis.py policy-run --variant consistent_short_floor --seed 0 --steps 80000
+    python experiments/level3_diagnosis.py policy-table experiments/out/level3_diagnosis/policy
 """
 
 from __future__ import annotations
