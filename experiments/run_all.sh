@@ -178,3 +178,4 @@ for v in baseline consistent_short consistent_short_floor; do for s in 0 1 2 3 4
 done; done
 $PY experiments/level3_diagnosis.py policy-table experiments/out/level3_diagnosis/policy
 $PY experiments/report.py --level3 experiments/out/level3_diagnosis/policy > experiments/out/level3_diagnosis/policy/tables.md
+$PY -m sb3_iobc.app.compare --summary-only --out experiments/out/level3_diagnosis/policy   # summary.json, results.csv, figures
