@@ -236,11 +236,13 @@ def test_a_torn_checkpoint_falls_back_to_the_previous_one(tmp_path: Path, monkey
     assert "resumed from baseline_s0.ckpt.prev.zip at 64 steps" in message
     assert _steps(files.result) == [32, 64, 96, 128, 160]  # no row lost, none twice
     assert _leftovers(tmp_path) == []
-    versions = json.loads(files.result.read_text())["versions"]  # which installation drew this seed's curve
-    assert {"PyTorch", "Numpy", "Gymnasium", "Stable-Baselines3", "sb3-contrib", "rl_zoo3", "numba", "sb3-iobc"} <= set(
-        versions
-    )
-    assert all(isinstance(v, str) and v for v in versions.values())
+    result = json.loads(files.result.read_text())
+    versions = result["versions"]  # which installation drew this seed's curve
+    keys = {"PyTorch", "Numpy", "Gymnasium", "Stable-Baselines3", "sb3-contrib", "rl_zoo3", "numba", "sb3-iobc"}
+    assert keys <= set(versions) and all(isinstance(v, str) and v for v in versions.values())
+    # two processes drew this run: the first up to its checkpoint at 64 steps, the resumed one after it
+    assert [segment["from_step"] for segment in result["segments"]] == [0, 64]
+    assert all(segment["versions"] == versions for segment in result["segments"])
 
 
 def test_rows_behind_their_checkpoint_are_never_resumed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

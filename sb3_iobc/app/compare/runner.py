@@ -296,8 +296,8 @@ def software_versions() -> dict[str, str]:
     """What a run's numbers depend on beyond its spec: SB3's own system report (OS, Python, SB3, PyTorch, NumPy,
     Gymnasium...) plus the packages it does not name. Kept in each result, because another installation replays a
     seed only for its first few updates (docs/results.md): a seed's curve is one draw, and the versions say which
-    installation drew it. Taken when the run finishes (a run resumed elsewhere records the installation that finished
-    it); sb3-iobc's own version does not name a commit."""
+    installation drew it. A resumed run (a retry on another Ray node, a rerun after an upgrade) is several draws:
+    ``run_one`` keeps each segment's versions (``segments`` in the result). sb3-iobc's own version names no commit."""
     from importlib.metadata import PackageNotFoundError, version
 
     from stable_baselines3.common.utils import get_system_info
@@ -461,9 +461,12 @@ class _Recorder(BaseCallback):
         super().__init__()
         self.files, self.curriculum, self.rows, self.started, self.every = files, curriculum, rows, started, every
         self.saved_at: int | None = None
+        self.versions = software_versions()
+        self._segment: dict[str, Any] | None = None  # this process's segment, put into its first row
 
     def _on_training_start(self) -> None:
         self.saved_at = int(self.model.num_timesteps)
+        self._segment = {"from_step": self.saved_at, "versions": self.versions}
 
     def _on_step(self) -> bool:
         return True
@@ -488,6 +491,8 @@ class _Recorder(BaseCallback):
                 "beta": float(getattr(self.model, "iobc_beta", 0.0)),
             }
         )
+        if self._segment is not None:  # inside the rows, so a checkpoint carries it to the process that resumes
+            self.rows[-1]["segment"], self._segment = self._segment, None
 
 
 def _finished(result: Path) -> bool:
@@ -547,7 +552,8 @@ def run_one(spec: RunSpec) -> str:
         "hyperparams_override": spec.extra,
         "initial_levels": spec.initial_levels,
         "wall_s": round(time.time() - started, 1),
-        "versions": software_versions(),
+        "versions": recorder.versions,  # the installation that finished the run; each segment's in "segments"
+        "segments": [row["segment"] for row in rows if "segment" in row],
         "rows": rows,
     }
     files.out.mkdir(parents=True, exist_ok=True)
