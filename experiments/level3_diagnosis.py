@@ -256,6 +256,15 @@ def _base_envs(model: Any) -> list[Any]:
     return [e.unwrapped for e in venv.envs]
 
 
+def _compare_row(model: Any, curriculum: Any) -> dict[str, Any]:
+    """The fields of an ``sb3-iobc compare`` row that both instrumented runs record at a rollout's end."""
+    return {
+        "steps": int(model.num_timesteps), "max_level": curriculum.max_level,
+        "win_rates": {str(k): v for k, v in curriculum.win_rates().items()},
+        "reached_at": dict(curriculum.state["reached_at"]), "beta": float(getattr(model, "iobc_beta", 0.0)),
+    }  # fmt: skip
+
+
 def instrumented_run(guide_name: str, seed: int, steps: int, out: Path) -> dict[str, Any]:
     """One curriculum run of compare's ``iobc`` arm on ReLeGSim-Small with level 3 guided by ``guide_name``.
 
@@ -310,9 +319,7 @@ def instrumented_run(guide_name: str, seed: int, steps: int, out: Path) -> dict[
         def _on_rollout_end(self) -> None:
             logged = self.model.logger.name_to_value
             self.rows.append({
-                "steps": int(self.model.num_timesteps), "max_level": curriculum.max_level,
-                "win_rates": {str(k): v for k, v in curriculum.win_rates().items()},
-                "reached_at": dict(curriculum.state["reached_at"]), "beta": float(self.model.iobc_beta),
+                **_compare_row(self.model, curriculum),
                 "agreement_level3": logged.get(f"iobc/guide_agreement/level_{LEVEL}"),
                 "bc_loss": logged.get("iobc/bc_loss"), "level3_episodes": curriculum.state["episodes"].get(str(LEVEL), 0),
                 "shadow_flank_steps": self.flank, "shadow_stale_labels": self.stale,
@@ -344,7 +351,8 @@ def policy_run(variant: str, seed: int, steps: int, initial_levels: int | None, 
     from stable_baselines3.common.callbacks import BaseCallback
 
     from rule_agents import ConsistentFlankingAttackAgent
-    from sb3_iobc.app.compare.runner import RunSpec, build
+    from sb3_iobc.app.compare.runner import RunSpec, build, software_versions
+    from sb3_iobc.app.compare.variants import VARIANTS
 
     th.set_num_threads(1)  # as compare's run_one: the thread count can change float sums, and so the run
     spec = RunSpec(variant, seed, steps, "ReLeGSim-Small-v0", str(out), initial_levels=initial_levels)
@@ -395,10 +403,7 @@ def policy_run(variant: str, seed: int, steps: int, initial_levels: int | None, 
 
         def _on_rollout_end(self) -> None:
             self.rows.append({
-                "steps": int(self.model.num_timesteps), "max_level": curriculum.max_level,
-                "performance_index": curriculum.performance_index(),
-                "win_rates": {str(k): v for k, v in curriculum.win_rates().items()},
-                "reached_at": dict(curriculum.state["reached_at"]), "beta": float(getattr(self.model, "iobc_beta", 0.0)),
+                **_compare_row(self.model, curriculum), "performance_index": curriculum.performance_index(),
                 "nll": {str(k): float(np.mean(v)) for k, v in sorted(self.nll.items())},
                 "nll_steps": {str(k): len(v) for k, v in sorted(self.nll.items())},
                 "agree3": self.agree, "agree3_steps": self.agree_steps,
@@ -408,9 +413,6 @@ def policy_run(variant: str, seed: int, steps: int, initial_levels: int | None, 
     instruments = Instruments()
     started = time.perf_counter()
     model.learn(steps, callback=[*callbacks, instruments])
-    from sb3_iobc.app.compare.runner import software_versions
-    from sb3_iobc.app.compare.variants import VARIANTS
-
     record = {"variant": variant, "paper": VARIANTS[variant].paper, "seed": seed, "timesteps": steps,
               "initial_levels": initial_levels, "versions": software_versions(),
               "env_id": spec.env_id, "wall_s": round(time.perf_counter() - started, 1), "rows": instruments.rows}  # fmt: skip
@@ -543,7 +545,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{record['variant']} s{args.seed}: {record['wall_s']} s, {len(record['rows'])} rollouts")
         return 0
     if args.command == "policy-run":
-        stem = f"{args.variant}_s{args.seed}_start{args.initial_levels}"
+        from sb3_iobc.app.compare.runner import RunSpec
+
+        stem = RunSpec(args.variant, args.seed, args.steps, "ReLeGSim-Small-v0", str(args.out),
+                       initial_levels=args.initial_levels).stem  # the file name policy_run writes  # fmt: skip
         if (args.out / f"{stem}.json").exists():  # resumable: a finished run is kept
             print(f"{stem}: done already")
             return 0

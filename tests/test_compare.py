@@ -28,8 +28,6 @@ from sb3_iobc.app.zoo import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = "ReLeGSim-Small-v0"
-
-
 # Rollouts of 32 env steps and one epoch: every test here trains a few rollouts only.
 SMALL = ["n_envs:1", "n_steps:32", "batch_size:32", "n_epochs:1"]
 SMALL_HP: dict[str, Any] = {"n_envs": 1, "n_steps": 32, "batch_size": 32, "n_epochs": 1}

@@ -418,9 +418,8 @@ class IOBCMixin:
                 if self.demonstrations is None
                 else "learns from its demonstrations only (pass iobc_beta=0 and no iobc_level_beta if that is the plan)"
             )
-            weight = f"iobc_beta={self.iobc_beta:g}"  # a table can be what makes β positive: name it too
-            if self._level_beta():
-                weight += f", iobc_level_beta={self._level_beta()}"
+            table = self._level_beta()  # a table can be what makes β positive: name it too
+            weight = f"iobc_beta={self.iobc_beta:g}" + (f", iobc_level_beta={table}" if table else "")
             warnings.warn(
                 f"{type(self).__name__}: {weight} but no observation of the first rollout came with "
                 f"a guide action in info[{self.guide_key!r}]{invalid}, so it {teaches}. "
