@@ -467,6 +467,21 @@ def test_an_arms_beta_schedule_reaches_its_beta_callback() -> None:
     assert "schedule" not in linear or linear["schedule"] != "adaptive"
     floor = kwargs("consistent_short_floor")  # a floor instead of 0, the decay length of consistent_short
     assert floor["final_beta"] == 0.25 and floor["decay_steps"] == kwargs("consistent_short")["decay_steps"] == 7500
+    fixed = kwargs("consistent_floor_20k")  # the same floor with a decay length that is not scaled by the budget
+    assert fixed["final_beta"] == 0.25 and fixed["decay_steps"] == 20000
+
+
+def test_the_fixed_decay_floor_arm_is_the_floor_arm_at_80k_and_keeps_its_decay_past_it() -> None:
+    """``consistent_floor_20k`` extends ``consistent_short_floor``'s 80 k-step runs to longer budgets: the same
+    hyperparameters at 80 k, its β clock unchanged at 160 k (where the fractional arm would decay over 40 k)."""
+
+    def hp(variant: str, steps: int) -> dict[str, Any]:
+        return hyperparameters(RunSpec(variant, 0, steps, ENV, "unused", initial_levels=3))
+
+    assert hp("consistent_floor_20k", 80000) == hp("consistent_short_floor", 80000)
+    longer, fractional = hp("consistent_floor_20k", 160000), hp("consistent_short_floor", 160000)
+    assert longer["callback"][0]["sb3_iobc.callbacks.BetaScheduleCallback"]["decay_steps"] == 20000
+    assert fractional["callback"][0]["sb3_iobc.callbacks.BetaScheduleCallback"]["decay_steps"] == 40000
 
 
 def test_an_arms_curriculum_arguments_reach_its_curriculum_callback() -> None:

@@ -84,6 +84,10 @@ EXTRA = (
             paper="IOBC as consistent_short, with β decayed to a floor of 0.25 instead of 0 and held there (the "
                   "guided levels keep a cloning term against the drift of the sentence distribution after the "
                   "hand-over; not in the paper)"),
+    Variant("consistent_floor_20k", "iobc_ppo_lstm", beta=2.0, env_kwargs=(("guides", CONSISTENT_GUIDES),),
+            beta_schedule=(("decay_steps", 20000), ("final_beta", 0.25)),
+            paper="IOBC as consistent_short_floor, with the decay fixed at 20 k steps whatever the budget (at 80 k steps "
+                  "the same run; for budgets past the baseline's censoring; not in the paper)"),
     Variant("adaptive_consistent", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", CONSISTENT_GUIDES),),
             beta_schedule=ADAPTIVE_SCHEDULE,
             paper="IOBC as adaptive_beta, with level 3's consistent flanking guide as in iobc_consistent (not in the "
