@@ -140,6 +140,7 @@ def distill(
     guide_win_rates: dict[int, float] | None = None,
     per_level: bool = False,
     level_final_beta: dict[int, float] | None = None,
+    reversible: bool = False,
 ) -> str:
     """The distilled agent of one seed, guided by the table; writes ``distilled/seed{seed}.zip`` and its JSON.
 
@@ -149,7 +150,9 @@ def distill(
     schedule instead, whose decay clock runs only while the student wins every level at >= 90 % of its expert;
     ``per_level``: one clock per level besides (``BetaScheduleCallback(per_level=True)``), so each level's β falls
     while the student matches that level's expert, whatever the other levels do; ``level_final_beta``: with it, the
-    floor of each named level's β (``--final-beta`` for the others).
+    floor of each named level's β (``--final-beta`` for the others); ``reversible``: the adaptive clocks also run
+    back while the student is below an expert, so a level it forgets gets its β back
+    (``BetaScheduleCallback(reversible=True)``).
 
     ``deadline`` (Unix seconds): stop there if the budget is not spent yet (the JSON records the steps made)."""
     _threads()
@@ -186,6 +189,7 @@ def distill(
                 guide_win_rates=guide_win_rates or None,
                 per_level=per_level,
                 level_final_beta=level_final_beta or None,
+                reversible=reversible,
             ),
             GuideStatsCallback(),
             _progress(f"distilled seed {seed}"),
@@ -208,7 +212,7 @@ def distill(
                                            "guide_win_rates": {str(k): v for k, v in (guide_win_rates or {}).items()},
                                            "matched_steps": matched, "per_level": per_level,
                                            "level_final_beta": {str(k): v for k, v in (level_final_beta or {}).items()},
-                                           "level_matched_steps": level_matched,
+                                           "level_matched_steps": level_matched, "reversible": reversible,
                                            "final_level_beta": {str(k): v for k, v in (model._level_beta()).items()},
                                            "greedy_experts": greedy_experts,
                                            "stopped_at_deadline": bool(stop.stopped_early),
@@ -432,6 +436,9 @@ def main(argv: list[str] | None = None) -> int:
                              "(BetaScheduleCallback(per_level=True))")  # fmt: skip
     parser.add_argument("--level-final-beta", nargs="+", default=[], metavar="LEVEL=BETA",
                         help="with --per-level: the floor of these levels' β (the others: --final-beta)")  # fmt: skip
+    parser.add_argument("--reversible", action="store_true",
+                        help="with --adaptive: the clocks run back while the student is below an expert, so β rises "
+                             "again on a level it forgets (BetaScheduleCallback(reversible=True))")  # fmt: skip
     parser.add_argument("--stop-after", choices=("experts", "expert-eval", "distill", "eval"), default=None)
     parser.add_argument("--out", default="experiments/out/distill")
     args = parser.parse_args(argv)
@@ -452,6 +459,8 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--level-final-beta takes LEVEL=BETA items, got {item!r}")
         if not 1 <= int(level) <= 5 or not 0 <= float(value) <= 2:
             parser.error(f"--level-final-beta {item!r}: levels are 1-5 and β is in [0, 2]")
+    if args.reversible and not args.adaptive:
+        parser.error("--reversible runs the adaptive clocks backwards: it needs --adaptive")
     if level_floors and not args.per_level:
         parser.error("--level-final-beta sets the floors of the per-level clocks: it needs --per-level")
     if args.decay_steps is not None and args.decay_steps < 1:
@@ -472,7 +481,8 @@ def main(argv: list[str] | None = None) -> int:
         if rates and not all(0 < r <= 1 for r in rates.values()):  # nan: that mode was not evaluated
             raise SystemExit(f"--adaptive needs every expert's win rate in (0, 1], got {rates}")
         return [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
-                           args.level3_guide, args.final_beta, args.decay_steps, rates, args.per_level, level_floors))
+                           args.level3_guide, args.final_beta, args.decay_steps, rates, args.per_level, level_floors,
+                           args.reversible))
                 for s in pending]  # fmt: skip
 
     phases: list[tuple[str, Callable[[], list[tuple[Callable[..., str], tuple[Any, ...]]]]]] = [

@@ -182,20 +182,24 @@ class BetaScheduleCallback(BaseCallback):
     ranks (:mod:`sb3_iobc.common.distributed`), so β follows the global step count.
 
     **Adaptive** (``schedule="adaptive"``, performance matching): the linear schedule's clock runs only while the agent
-    wins its guided levels about as often as their guides do. At the end of every rollout the agent's windowed win
-    rate on each guided level it has played is compared with the guide's own win rate (``guide_win_rates``, measured
+    wins its guided levels about as often as their guides do. At the end of every rollout the agent's windowed win rate
+    on each guided level it has played is compared with the guide's own win rate (``guide_win_rates``, measured
     beforehand: ``python -m rule_agents.evaluate``); when every such level reaches ``match_ratio`` times its guide's
-    rate (:func:`guide_match`), the rollout's env steps are added to the matched steps ``m``, and
-    β = ``initial + (final - initial) · min(m / decay_steps, 1)``. So β never rises, stays in [``final``,
-    ``initial``], reaches ``final`` after ``decay_steps`` matched steps, and holds while the agent is still below
-    the guide, e.g. on a level the curriculum has just opened. The idea is that of Jump-Start RL (Uchendu et al.,
-    2023), which hands control from a guide-policy to the learner as the learner's measured performance reaches a
-    reference; docs/algorithm.md compares it with the Q-filter of Nair et al. (2018). Outcomes are read like the
-    curriculum reads them (``info[level_key]``, ``info[success_key]`` of every finished episode of the training
-    env) and kept in the callback's own windows, so the rule neither needs a :class:`CurriculumCallback` nor depends
-    on the order of the callbacks. Its state (``model.iobc_beta_state``: the matched steps, the step of the last
-    check and the windows) is saved with the model. Data parallel: each rank keeps the rollout's outcomes and at its
-    end every rank records every rank's, in the same order, so β is the same on all ranks.
+    rate (:func:`guide_match`), the rollout's env steps are added to the matched steps ``m``, and β =
+    ``initial + (final - initial) · min(m / decay_steps, 1)``. So β never rises (but see ``reversible``), stays in
+    [``final``, ``initial``], reaches ``final`` after ``decay_steps`` matched steps, and holds while the agent is still
+    below the guide, e.g. on a level the curriculum has just opened. With ``reversible=True`` the clock also runs
+    backwards (never below 0) over a rollout that ends with the agent *observed* below a guide (a level with at least
+    ``min_episodes`` outcomes in its window, under ``match_ratio`` of its guide's rate): β rises again, at the rate it
+    fell, when the agent forgets what it had matched, and a level without enough outcomes still only holds it. The idea
+    is that of Jump-Start RL (Uchendu et al., 2023), which hands control from a guide-policy to the learner as the
+    learner's measured performance reaches a reference; docs/algorithm.md compares it with the Q-filter of Nair et al.
+    (2018). Outcomes are read like the curriculum reads them (``info[level_key]``, ``info[success_key]`` of every
+    finished episode of the training env) and kept in the callback's own windows, so the rule neither needs a
+    :class:`CurriculumCallback` nor depends on the order of the callbacks. Its state (``model.iobc_beta_state``: the
+    matched steps, the step of the last check and the windows) is saved with the model. Data parallel: each rank keeps
+    the rollout's outcomes and at its end every rank records every rank's, in the same order, so β is the same on all
+    ranks.
 
     **Per level** (``schedule="adaptive", per_level=True``): besides the rule above, each watched level has a clock
     of its own that runs only while the agent matches THAT level's guide (its window holds ``min_episodes`` outcomes
@@ -227,6 +231,9 @@ class BetaScheduleCallback(BaseCallback):
     :param level_final_beta: ``per_level`` only: ``{level: β}``, the floor a watched level's β decays to instead of
         ``final_beta`` (e.g. a small cloning term kept on levels whose guide the agent can match, none on a level it
         must outgrow)
+    :param reversible: ``adaptive`` only: the matched-step clocks (the all-levels one and, with ``per_level``, each
+        level's) run backwards while the agent is observed below the guide, so β rises back toward ``initial_beta``
+        on a level the agent has forgotten
     :param verbose: 1 prints when an adaptive β starts to fall and when it reaches ``final_beta``
     """
 
@@ -244,6 +251,7 @@ class BetaScheduleCallback(BaseCallback):
         success_key: str = "is_success",
         per_level: bool = False,
         level_final_beta: Mapping[int, float] | None = None,
+        reversible: bool = False,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
@@ -264,6 +272,9 @@ class BetaScheduleCallback(BaseCallback):
             self.guide_win_rates = {}
         if per_level and schedule != "adaptive":
             raise ValueError(f"per_level=True needs schedule='adaptive' (one clock per level), got schedule={schedule!r}")
+        if reversible and schedule != "adaptive":
+            raise ValueError(f"reversible=True runs the adaptive clocks backwards: it needs schedule='adaptive', got "
+                             f"schedule={schedule!r}")  # fmt: skip
         self.level_final_beta = _check_level_final_beta(level_final_beta, per_level, self.guide_win_rates, initial_beta)
         if isinstance(match_ratio, bool) or not isinstance(match_ratio, int | float) or not 0.0 < match_ratio <= 1.0:
             raise ValueError(f"match_ratio must be in (0, 1], got {match_ratio!r}")
@@ -281,6 +292,7 @@ class BetaScheduleCallback(BaseCallback):
         self.level_key = level_key
         self.success_key = success_key
         self.per_level = bool(per_level)
+        self.reversible = bool(reversible)
         # adaptive: this rollout's finished episodes on watched levels, (step, env, level, won), recorded at its end
         self._pending: list[tuple[int, int, int, bool]] = []
 
@@ -379,14 +391,20 @@ class BetaScheduleCallback(BaseCallback):
         now = int(self.model.num_timesteps)  # global in a data-parallel run, complete at the rollout's end
         before = self.current_beta()
         elapsed = max(0, now - int(state["checked_at"]))
+        windows = self.windows()
+        verdicts = level_match(windows, self.guide_win_rates, self.match_ratio, self.min_episodes)
+        below = {level for level, ok in verdicts.items() if not ok and len(windows.get(level) or ()) >= self.min_episodes}
         if matched:
             state["matched_steps"] = int(state["matched_steps"]) + elapsed
+        elif self.reversible and below:  # observed below a guide, not merely unobserved: the clock runs back
+            state["matched_steps"] = max(0, int(state["matched_steps"]) - elapsed)
         if self.per_level:
-            verdicts = level_match(self.windows(), self.guide_win_rates, self.match_ratio, self.min_episodes)
             for level, level_matched in verdicts.items():
                 key = str(level)
                 if level_matched:
                     state["level_matched_steps"][key] = int(state["level_matched_steps"][key]) + elapsed
+                elif self.reversible and level in below:
+                    state["level_matched_steps"][key] = max(0, int(state["level_matched_steps"][key]) - elapsed)
                 self.logger.record(f"iobc/adaptive/matched_steps/level_{level}", int(state["level_matched_steps"][key]))
         state["checked_at"] = now
         self.logger.record("iobc/adaptive/matched", float(matched))

@@ -332,3 +332,38 @@ def test_each_level_decays_to_its_own_floor() -> None:
         _per_level(level_final_beta={1: 3.0}, initial_beta=2.0)
     with pytest.raises(ValueError, match=r"level_final_beta\[1\] must be a finite number"):
         _per_level(level_final_beta={1: -1})
+
+
+def test_a_reversible_clock_runs_back_while_a_level_is_observed_below_its_guide() -> None:
+    """``reversible``: a level that had handed over and is then lost gets its β back at the rate it fell (each
+    level's clock and the all-levels clock), never above the initial β; a level with too few outcomes to judge holds
+    its clock, and without ``reversible`` a lost level holds it too."""
+    cb, plain = _per_level(reversible=True), _per_level()
+    both = [(1, True)] * 10 + [(2, i < 5) for i in range(10)]  # both levels at their guides
+    for clock in (cb, plain):
+        for _ in range(5):
+            _rollout(clock, both)
+    assert cb.state["level_matched_steps"] == plain.state["level_matched_steps"] == {"1": 500, "2": 500}
+    assert cb.model.iobc_level_beta == plain.model.iobc_level_beta == {1: 1.0, 2: 1.0}
+    lost = [(1, True)] * 10 + [(2, False)] * 20  # level 2 forgotten: 0 of its window's last 20
+    for clock in (cb, plain):
+        _rollout(clock, lost)
+    assert cb.state["level_matched_steps"] == {"1": 600, "2": 400} and cb.state["matched_steps"] == 400
+    assert cb.model.iobc_level_beta == {1: pytest.approx(0.8), 2: pytest.approx(1.2)}
+    assert cb.model.iobc_beta == pytest.approx(1.2)
+    assert plain.state["level_matched_steps"] == {"1": 600, "2": 500} and plain.model.iobc_level_beta[2] == 1.0
+    for _ in range(6):  # the clock stops at 0: β at most the initial 2
+        _rollout(cb, lost)
+    assert cb.state["level_matched_steps"]["2"] == 0 and cb.model.iobc_level_beta[2] == 2.0 and cb.model.iobc_beta == 2.0
+    for _ in range(2):  # and runs forward again once level 2 is back at its guide
+        _rollout(cb, [(2, True)] * 20)
+    assert cb.state["level_matched_steps"]["2"] == 200
+
+    unjudged = _per_level(guide_win_rates={1: 1.0, 2: 0.5, 3: 0.5}, reversible=True)
+    for _ in range(3):
+        _rollout(unjudged, [(1, True)] * 10 + [(2, True)] * 10)
+    _rollout(unjudged, [(1, True)] * 10 + [(2, True)] * 10 + [(3, False)] * 5)  # 5 < min_episodes: not judged
+    assert unjudged.state["level_matched_steps"] == {"1": 400, "2": 400, "3": 0}
+    assert unjudged.state["matched_steps"] == 300  # level 3 unjudged holds the all-levels clock, does not run it back
+    with pytest.raises(ValueError, match="reversible=True runs the adaptive clocks backwards"):
+        BetaScheduleCallback(decay_steps=100, reversible=True)
