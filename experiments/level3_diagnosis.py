@@ -90,7 +90,8 @@ def curves(folders: Sequence[Path], out: Path) -> str:
     lines = [
         "Level 3's windowed win rate, mean over the rollouts of each phase (rollouts in brackets); the phases: "
         "β ≥ 1, 0 < β < 1, β = 0 with level 3 still the highest open level, and level 4 or higher open (any β; "
-        "level 3's sampling share 0.30 with 4 levels open, 0.20 with 5).",
+        "level 3's sampling share under the linear sampling 0.30 with 4 levels open, 0.20 with 5; 0.35 for arms "
+        "with guided_share=0.7).",
         "",
         "| folder | variant | seed | L3 open at | β = 0 from | L4 open at | β ≥ 1 | 0 < β < 1 | β = 0, L3 top | L4+ open "
         "| peak (step, β) | last third | final |",
