@@ -210,7 +210,8 @@ class BetaScheduleCallback(BaseCallback):
     distilled from per-level experts: docs/results.md).
 
     TensorBoard, adaptive only (``iobc/adaptive/``): ``matched`` (1 when the agent matched the guides at this
-    rollout's end, so β fell unless already at ``final_beta``), ``matched_steps``, and per counted guided level
+    rollout's end, so β fell unless already at ``final_beta``), with ``reversible`` ``below`` (1 when it was observed
+    below a guide, so the clock ran back unless already at 0), ``matched_steps``, and per counted guided level
     ``win_rate_ratio/level_K`` (the agent's windowed win rate over the guide's), per level with ``per_level``
     ``matched_steps/level_K``; ``iobc/beta`` (and ``iobc/beta_level_K``) are recorded by the model.
 
@@ -263,13 +264,16 @@ class BetaScheduleCallback(BaseCallback):
             if value is not None and (not isinstance(value, int | float) or not math.isfinite(value) or value < 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if initial_beta is not None and final_beta > initial_beta:
-            raise ValueError(f"final_beta={final_beta!r} must not exceed initial_beta={initial_beta!r}: β only decays")
+            raise ValueError(f"final_beta={final_beta!r} must not exceed initial_beta={initial_beta!r}: β decays toward it")
         if schedule == "adaptive":
             self.guide_win_rates = _check_guide_win_rates(guide_win_rates)
         elif guide_win_rates is not None:
             raise ValueError(f"guide_win_rates is used by schedule='adaptive' only, and schedule is {schedule!r}")
         else:
             self.guide_win_rates = {}
+        for name, flag in (("per_level", per_level), ("reversible", reversible)):
+            if not isinstance(flag, bool | np.bool_):  # a YAML "false" is a string, and bool("false") is True
+                raise ValueError(f"{name} must be true or false, got {flag!r}")
         if per_level and schedule != "adaptive":
             raise ValueError(f"per_level=True needs schedule='adaptive' (one clock per level), got schedule={schedule!r}")
         if reversible and schedule != "adaptive":
@@ -379,7 +383,8 @@ class BetaScheduleCallback(BaseCallback):
 
     def _check_guide_match(self) -> None:
         """Record every rank's episodes of this rollout (by step, then rank, then env: the same order on every rank),
-        and advance the matched steps by the rollout's env steps if the agent now matches the guides."""
+        and advance the matched steps by the rollout's env steps if the agent now matches the guides (with
+        ``reversible``, take them back if it is observed below one; with ``per_level``, each level's clock too)."""
         gathered = distributed.gather_objects(self._pending)
         self._pending = []
         state = self.state
@@ -387,11 +392,11 @@ class BetaScheduleCallback(BaseCallback):
             window = state["windows"].setdefault(str(level), [])
             window.append(1.0 if won else 0.0)
             del window[: -self.window]
-        matched, ratios = guide_match(self.windows(), self.guide_win_rates, self.match_ratio, self.min_episodes)
+        windows = self.windows()
+        matched, ratios = guide_match(windows, self.guide_win_rates, self.match_ratio, self.min_episodes)
         now = int(self.model.num_timesteps)  # global in a data-parallel run, complete at the rollout's end
         before = self.current_beta()
         elapsed = max(0, now - int(state["checked_at"]))
-        windows = self.windows()
         verdicts = level_match(windows, self.guide_win_rates, self.match_ratio, self.min_episodes)
         below = {level for level, ok in verdicts.items() if not ok and len(windows.get(level) or ()) >= self.min_episodes}
         if matched:
@@ -408,12 +413,16 @@ class BetaScheduleCallback(BaseCallback):
                 self.logger.record(f"iobc/adaptive/matched_steps/level_{level}", int(state["level_matched_steps"][key]))
         state["checked_at"] = now
         self.logger.record("iobc/adaptive/matched", float(matched))
+        if self.reversible:
+            self.logger.record("iobc/adaptive/below", float(bool(below)))
         self.logger.record("iobc/adaptive/matched_steps", int(state["matched_steps"]))
         for level, ratio in ratios.items():
             self.logger.record(f"iobc/adaptive/win_rate_ratio/level_{level}", ratio)
         after = self.current_beta()
+        rates = ", ".join(f"level {k}: {r:.0%} of its guide's win rate" for k, r in ratios.items())
+        if self.verbose and distributed.is_main_process() and after > before:
+            print(f"Adaptive β: the agent is below a guide ({rates}); β rises to {after:.3g} at {now} steps")
         if self.verbose and distributed.is_main_process() and after < before:
-            rates = ", ".join(f"level {k}: {r:.0%} of its guide's win rate" for k, r in ratios.items())
             if before == self._initial():
                 print(f"Adaptive β: the agent matches the guides ({rates}); β starts to fall at {now} steps")
             if after == self.final_beta:

@@ -98,6 +98,16 @@ def test_beta_holds_below_the_guide_falls_while_matched_and_stays_within_bounds(
         assert _rollout(held, [(2, i < 3) for i in range(10)]) == beta
 
 
+def test_a_reversible_all_levels_clock_without_per_level() -> None:
+    """Without ``per_level`` the one clock runs back while any watched level is observed below its guide."""
+    cb = _callback(reversible=True, decay_steps=1000)
+    for _ in range(3):
+        _rollout(cb, [(1, True)] * 10)
+    assert cb.state["matched_steps"] == 300 and cb.model.iobc_beta == pytest.approx(2.0 - 1.75 * 0.3)
+    _rollout(cb, [(1, False)] * 10)  # 10 wins then 10 losses of 20: 50 % of a 100 % guide
+    assert cb.state["matched_steps"] == 200 and cb.model.iobc_beta == pytest.approx(2.0 - 1.75 * 0.2)
+
+
 def test_time_schedules_are_unchanged_and_adaptive_beta_is_the_linear_formula_of_the_matched_steps() -> None:
     assert callbacks_module.beta_at(500, 2.0, 0.0, 1000, "linear") == 1.0
     assert callbacks_module.beta_at(500, 2.0, 0.0, 1000, "adaptive") == 1.0

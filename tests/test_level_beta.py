@@ -352,18 +352,26 @@ def test_a_reversible_clock_runs_back_while_a_level_is_observed_below_its_guide(
     assert cb.model.iobc_level_beta == {1: pytest.approx(0.8), 2: pytest.approx(1.2)}
     assert cb.model.iobc_beta == pytest.approx(1.2)
     assert plain.state["level_matched_steps"] == {"1": 600, "2": 500} and plain.model.iobc_level_beta[2] == 1.0
-    for _ in range(6):  # the clock stops at 0: β at most the initial 2
+    for _ in range(6):  # the clocks stop at 0: β at most the initial 2
         _rollout(cb, lost)
-    assert cb.state["level_matched_steps"]["2"] == 0 and cb.model.iobc_level_beta[2] == 2.0 and cb.model.iobc_beta == 2.0
+    assert cb.state["level_matched_steps"]["2"] == 0 and cb.state["matched_steps"] == 0
+    assert cb.model.iobc_level_beta[2] == 2.0 and cb.model.iobc_beta == 2.0
     for _ in range(2):  # and runs forward again once level 2 is back at its guide
         _rollout(cb, [(2, True)] * 20)
     assert cb.state["level_matched_steps"]["2"] == 200
 
+    # A level with too few outcomes to judge holds its clock, and holds the all-levels clock:
     unjudged = _per_level(guide_win_rates={1: 1.0, 2: 0.5, 3: 0.5}, reversible=True)
     for _ in range(3):
-        _rollout(unjudged, [(1, True)] * 10 + [(2, True)] * 10)
+        _rollout(unjudged, [(1, True)] * 10 + [(2, True)] * 10 + [(3, True)] * 10)
+    unjudged.state["windows"]["3"] = []  # emptied: its next 5 outcomes are too few to judge
     _rollout(unjudged, [(1, True)] * 10 + [(2, True)] * 10 + [(3, False)] * 5)  # 5 < min_episodes: not judged
-    assert unjudged.state["level_matched_steps"] == {"1": 400, "2": 400, "3": 0}
-    assert unjudged.state["matched_steps"] == 300  # level 3 unjudged holds the all-levels clock, does not run it back
+    assert unjudged.state["level_matched_steps"] == {"1": 400, "2": 400, "3": 300}  # level 3 holds its clock
+    assert unjudged.state["matched_steps"] == 300  # and the all-levels one: unjudged, not below
+    _rollout(unjudged, [(1, False)] * 10)  # level 1 observed below while level 3 is still unjudged: runs back
+    assert unjudged.state["matched_steps"] == 200 and unjudged.state["level_matched_steps"] == {"1": 300, "2": 500, "3": 300}
+    for bad in ({"reversible": "false"}, {"per_level": 1}):  # a quoted YAML "false" would be truthy
+        with pytest.raises(ValueError, match=f"{next(iter(bad))} must be true or false"):
+            BetaScheduleCallback(decay_steps=100, schedule="adaptive", guide_win_rates=GUIDES, **bad)
     with pytest.raises(ValueError, match="reversible=True runs the adaptive clocks backwards"):
         BetaScheduleCallback(decay_steps=100, reversible=True)
