@@ -179,3 +179,15 @@ done; done
 $PY experiments/level3_diagnosis.py policy-table experiments/out/level3_diagnosis/policy
 $PY experiments/report.py --level3 experiments/out/level3_diagnosis/policy > experiments/out/level3_diagnosis/policy/tables.md
 $PY -m sb3_iobc.app.compare --summary-only --out experiments/out/level3_diagnosis/policy   # summary.json, results.csv, figures
+# Issue #21 §1-2: the 3-level start past the baseline's censoring at 80 k: 160 k steps, the baseline and the floor arm
+# with its decay fixed at 20 k steps (its first 80 k are consistent_short_floor's runs above, row for row)
+$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants baseline consistent_floor_20k \
+  --initial-levels 3 --checkpoint-every 10000 --out experiments/out/start3_160k
+$PY experiments/report.py --level3 experiments/out/start3_160k > experiments/out/start3_160k/tables.md
+$PY experiments/report.py --claims experiments/out/start3_160k >> experiments/out/start3_160k/tables.md
+$PY experiments/level3_diagnosis.py curves experiments/out/start3_160k --out experiments/out/start3_160k
+# Issue #22 §3: the floor with the consistent level-3 guide and reversible clocks (β rises again on a level the student
+# forgets); the seed-1 experts and their evaluations copied from distill_per_level_floor_consistent_e1
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
+  --reversible --final-beta 0.25 --level3-guide consistent_flanking --seeds 0 1 2 3 --episodes 500 --sampled-only \
+  --workers 2 --expert-seed 1 --out experiments/out/distill_per_level_floor_consistent_e1_rev
