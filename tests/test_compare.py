@@ -22,7 +22,14 @@ from sb3_iobc.app import compare
 from sb3_iobc.app.cli import main as cli
 from sb3_iobc.app.compare import CheckpointWarning, RunSpec, build, run_one, summarize
 from sb3_iobc.app.compare import runner as runner_module
-from sb3_iobc.app.compare.runner import STATE_MEMBER, RunFiles, hyperparameters, load_checkpoint, save_checkpoint
+from sb3_iobc.app.compare.runner import (
+    STATE_MEMBER,
+    RunFiles,
+    hyperparameters,
+    load_checkpoint,
+    save_checkpoint,
+    source_commit,
+)
 from sb3_iobc.app.compare.summary import load_runs, write_table
 from sb3_iobc.app.zoo import ConfigError
 
@@ -241,6 +248,33 @@ def test_a_torn_checkpoint_falls_back_to_the_previous_one(tmp_path: Path, monkey
     # two processes drew this run: the first up to its checkpoint at 64 steps, the resumed one after it
     assert [segment["from_step"] for segment in result["segments"]] == [0, 64]
     assert all(segment["versions"] == versions for segment in result["segments"])
+    assert versions.get("sb3-iobc commit") == source_commit()  # this checkout's, or none from a wheel
+
+
+def test_the_source_commit_is_a_checkouts_and_no_wheels(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``sb3-iobc commit``: the HEAD of a git checkout the package is imported from, marked when modified; nothing
+    for a package outside one (an installed wheel), or when git fails."""
+    import subprocess
+
+    import sb3_iobc
+
+    repo = tmp_path / "repo"
+    (repo / "sb3_iobc").mkdir(parents=True)
+    (repo / "sb3_iobc" / "__init__.py").write_text("")
+    git = ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    subprocess.run([*git, "add", "."], check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "x"], check=True)
+    head = subprocess.run([*git, "rev-parse", "HEAD"], check=True, capture_output=True, text=True).stdout.strip()
+    monkeypatch.setattr(sb3_iobc, "__file__", str(repo / "sb3_iobc" / "__init__.py"))
+    assert source_commit() == head and len(head) == 40
+    (repo / "sb3_iobc" / "__init__.py").write_text("x = 1\n")
+    assert source_commit() == f"{head}+modified"
+    monkeypatch.setattr(sb3_iobc, "__file__", str(tmp_path / "site-packages" / "sb3_iobc" / "__init__.py"))
+    assert source_commit() is None  # no .git beside the package: a wheel
+    monkeypatch.setattr(sb3_iobc, "__file__", str(repo / "sb3_iobc" / "__init__.py"))
+    monkeypatch.setenv("PATH", str(tmp_path / "no-git-here"))
+    assert source_commit() is None  # git missing
 
 
 def test_rows_behind_their_checkpoint_are_never_resumed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
