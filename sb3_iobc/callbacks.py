@@ -235,7 +235,8 @@ class BetaScheduleCallback(BaseCallback):
     :param reversible: ``adaptive`` only: the matched-step clocks (the all-levels one and, with ``per_level``, each
         level's) run backwards while the agent is observed below the guide, so β rises back toward ``initial_beta``
         on a level the agent has forgotten
-    :param verbose: 1 prints when an adaptive β starts to fall and when it reaches ``final_beta``
+    :param verbose: 1 prints when an adaptive β starts to fall, when it reaches ``final_beta`` and, with
+        ``reversible``, when it rises again
     """
 
     def __init__(
