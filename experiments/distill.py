@@ -108,6 +108,16 @@ def train_expert(level: int, steps: int, seed: int, out: str) -> str:
     return f"expert level {level}: {model.num_timesteps} steps in {wall:.0f} s"
 
 
+def _checkpoints(zip_path: Path, every: int | None, n_envs: int) -> list[Any]:
+    """``[CheckpointCallback]`` saving every ``every`` env steps beside ``zip_path``, or ``[]``."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    if not every:
+        return []
+    folder = zip_path.with_name(f"{zip_path.stem}_checkpoints")
+    return [CheckpointCallback(save_freq=max(1, every // n_envs), save_path=str(folder), name_prefix=zip_path.stem)]
+
+
 class _StopAt:
     """A callback factory: stop learning at a wall-clock time (Unix seconds), so a run fits the time it was given."""
 
@@ -141,6 +151,7 @@ def distill(
     per_level: bool = False,
     level_final_beta: dict[int, float] | None = None,
     reversible: bool = False,
+    checkpoint_every: int | None = None,
 ) -> str:
     """The distilled agent of one seed, guided by the table; writes ``distilled/seed{seed}.zip`` and its JSON.
 
@@ -152,7 +163,8 @@ def distill(
     while the student matches that level's expert, whatever the other levels do; ``level_final_beta``: with it, the
     floor of each named level's β (``--final-beta`` for the others); ``reversible``: the adaptive clocks also run
     back while the student is below an expert, so a level it forgets gets its β back
-    (``BetaScheduleCallback(reversible=True)``).
+    (``BetaScheduleCallback(reversible=True)``). ``checkpoint_every``: also save the student every that many steps
+    (summed over envs) under ``distilled/seed{seed}_checkpoints/`` (the run is the same: saving draws nothing).
 
     ``deadline`` (Unix seconds): stop there if the budget is not spent yet (the JSON records the steps made)."""
     _threads()
@@ -194,6 +206,7 @@ def distill(
             GuideStatsCallback(),
             _progress(f"distilled seed {seed}"),
             stop := _StopAt.make(deadline),
+            *_checkpoints(zip_path, checkpoint_every, env.num_envs),
         ],
     )
     wall = time.perf_counter() - started
@@ -439,6 +452,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reversible", action="store_true",
                         help="with --adaptive: the clocks run back while the student is below an expert, so β rises "
                              "again on a level it forgets (BetaScheduleCallback(reversible=True))")  # fmt: skip
+    parser.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS",
+                        help="also save each student every STEPS env steps (distilled/seed<S>_checkpoints/; "
+                             "experiments/distill_checkpoints.py evaluates them)")  # fmt: skip
     parser.add_argument("--stop-after", choices=("experts", "expert-eval", "distill", "eval"), default=None)
     parser.add_argument("--out", default="experiments/out/distill")
     args = parser.parse_args(argv)
@@ -482,7 +498,7 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"--adaptive needs every expert's win rate in (0, 1], got {rates}")
         return [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
                            args.level3_guide, args.final_beta, args.decay_steps, rates, args.per_level, level_floors,
-                           args.reversible))
+                           args.reversible, args.checkpoint_every))
                 for s in pending]  # fmt: skip
 
     phases: list[tuple[str, Callable[[], list[tuple[Callable[..., str], tuple[Any, ...]]]]]] = [

@@ -191,3 +191,9 @@ $PY experiments/level3_diagnosis.py curves experiments/out/start3_160k --out exp
 $PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
   --reversible --final-beta 0.25 --level3-guide consistent_flanking --seeds 0 1 2 3 --episodes 500 --sampled-only \
   --workers 2 --expert-seed 1 --out experiments/out/distill_per_level_floor_consistent_e1_rev
+# ... and seed 1's student of distill_per_level_floor_consistent_e1 again (the same run: its final policy.pth is the
+# recorded one) with a checkpoint every 5 120 steps, each evaluated on level 2 beside the clock's level-2 window
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
+  --final-beta 0.25 --level3-guide consistent_flanking --seeds 1 --episodes 500 --sampled-only --workers 1 \
+  --expert-seed 1 --checkpoint-every 5120 --stop-after distill --out experiments/out/distill_per_level_floor_consistent_e1_ckpt
+$PY experiments/distill_checkpoints.py experiments/out/distill_per_level_floor_consistent_e1_ckpt --seed 1 --level 2 --episodes 100
