@@ -24,7 +24,8 @@ import distill  # the evaluation of the distillation itself
 
 def window(zip_path: Path, level: int) -> list[float]:
     """The adaptive clock's outcome window of ``level`` saved in a model zip (empty without one)."""
-    data = json.loads(zipfile.ZipFile(zip_path).read("data"))
+    with zipfile.ZipFile(zip_path) as archive:
+        data = json.loads(archive.read("data"))
     state = data.get("iobc_beta_state") or {}
     return list((state.get("windows") or {}).get(str(level), []))
 

@@ -257,20 +257,11 @@ def _base_envs(model: Any) -> list[Any]:
     return [e.unwrapped for e in venv.envs]
 
 
-def _compare_row(model: Any, curriculum: Any) -> dict[str, Any]:
-    """The fields of an ``sb3-iobc compare`` row that both instrumented runs record at a rollout's end."""
-    return {
-        "steps": int(model.num_timesteps), "max_level": curriculum.max_level,
-        "win_rates": {str(k): v for k, v in curriculum.win_rates().items()},
-        "reached_at": dict(curriculum.state["reached_at"]), "beta": float(getattr(model, "iobc_beta", 0.0)),
-    }  # fmt: skip
-
-
 def instrumented_run(guide_name: str, seed: int, steps: int, out: Path) -> dict[str, Any]:
     """One curriculum run of compare's ``iobc`` arm on ReLeGSim-Small with level 3 guided by ``guide_name``.
 
     Built by compare's own :func:`sb3_iobc.app.compare.runner.build` (the zoo's CPU entry, β = 2 decayed over half
-    the budget), so its rows extend those of ``sb3-iobc compare`` (``steps``, ``max_level``, ``win_rates``, ``beta``)
+    the budget), so its rows extend those of ``sb3-iobc compare`` (:func:`~sb3_iobc.app.compare.runner.rollout_row`)
     with, per rollout: the agent's agreement with its guide on level 3 (``iobc/guide_agreement/level_3``), the last
     update's BC loss (all levels), the level-3 episodes so far, and, from a shadow copy of the *original* flanking
     guide that watches the level-3 episodes, its flank-phase steps and how many of them it labelled "say nothing"
@@ -278,7 +269,7 @@ def instrumented_run(guide_name: str, seed: int, steps: int, out: Path) -> dict[
     """
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from sb3_iobc.app.compare.runner import RunSpec, build
+    from sb3_iobc.app.compare.runner import RunSpec, build, rollout_row
 
     extra = {"env_kwargs": {"guides": {LEVEL: GUIDES[guide_name]}}} if guide_name != "original" else {}
     spec = RunSpec("iobc", seed, steps, "ReLeGSim-Small-v0", str(out), extra=extra,
@@ -320,7 +311,7 @@ def instrumented_run(guide_name: str, seed: int, steps: int, out: Path) -> dict[
         def _on_rollout_end(self) -> None:
             logged = self.model.logger.name_to_value
             self.rows.append({
-                **_compare_row(self.model, curriculum),
+                **rollout_row(self.model, curriculum),
                 "agreement_level3": logged.get(f"iobc/guide_agreement/level_{LEVEL}"),
                 "bc_loss": logged.get("iobc/bc_loss"), "level3_episodes": curriculum.state["episodes"].get(str(LEVEL), 0),
                 "shadow_flank_steps": self.flank, "shadow_stale_labels": self.stale,
@@ -352,7 +343,7 @@ def policy_run(variant: str, seed: int, steps: int, initial_levels: int | None, 
     from stable_baselines3.common.callbacks import BaseCallback
 
     from rule_agents import ConsistentFlankingAttackAgent
-    from sb3_iobc.app.compare.runner import RunSpec, build, software_versions
+    from sb3_iobc.app.compare.runner import RunSpec, build, rollout_row, software_versions
     from sb3_iobc.app.compare.variants import VARIANTS
 
     th.set_num_threads(1)  # as compare's run_one: the thread count can change float sums, and so the run
@@ -404,7 +395,7 @@ def policy_run(variant: str, seed: int, steps: int, initial_levels: int | None, 
 
         def _on_rollout_end(self) -> None:
             self.rows.append({
-                **_compare_row(self.model, curriculum), "performance_index": curriculum.performance_index(),
+                **rollout_row(self.model, curriculum),
                 "nll": {str(k): float(np.mean(v)) for k, v in sorted(self.nll.items())},
                 "nll_steps": {str(k): len(v) for k, v in sorted(self.nll.items())},
                 "agree3": self.agree, "agree3_steps": self.agree_steps,

@@ -507,20 +507,28 @@ class _Recorder(BaseCallback):
             self.saved_at = steps
 
     def _on_rollout_end(self) -> None:
-        curriculum = self.curriculum
-        self.rows.append(
-            {
-                "steps": int(self.model.num_timesteps),
-                "wall_s": round(time.time() - self.started, 1),
-                "max_level": curriculum.max_level if curriculum else None,
-                "performance_index": curriculum.performance_index() if curriculum else None,
-                "win_rates": {str(k): v for k, v in (curriculum.win_rates() if curriculum else {}).items()},
-                "reached_at": dict(curriculum.state["reached_at"]) if curriculum else {},
-                "beta": float(getattr(self.model, "iobc_beta", 0.0)),
-            }
-        )
+        self.rows.append(rollout_row(self.model, self.curriculum, wall_s=round(time.time() - self.started, 1)))
         if self._segment is not None:  # inside the rows, so a checkpoint carries it to the process that resumes
             self.rows[-1]["segment"], self._segment = self._segment, None
+
+
+def rollout_row(model: Any, curriculum: Any, wall_s: float | None = None) -> dict[str, Any]:
+    """One row of a run's curve, recorded at a rollout's end: the step count, the curriculum's state (``None`` /
+    empty without a :class:`CurriculumCallback`) and β; ``wall_s`` after the steps when given. Instrumented runs
+    (experiments/level3_diagnosis.py) build theirs with it, so their rows are compare's."""
+    row: dict[str, Any] = {"steps": int(model.num_timesteps)}
+    if wall_s is not None:
+        row["wall_s"] = wall_s
+    row.update(
+        {
+            "max_level": curriculum.max_level if curriculum else None,
+            "performance_index": curriculum.performance_index() if curriculum else None,
+            "win_rates": {str(k): v for k, v in (curriculum.win_rates() if curriculum else {}).items()},
+            "reached_at": dict(curriculum.state["reached_at"]) if curriculum else {},
+            "beta": float(getattr(model, "iobc_beta", 0.0)),
+        }
+    )
+    return row
 
 
 def _finished(result: Path) -> bool:
