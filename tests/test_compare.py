@@ -503,6 +503,10 @@ def test_an_arms_beta_schedule_reaches_its_beta_callback() -> None:
     assert floor["final_beta"] == 0.25 and floor["decay_steps"] == kwargs("consistent_short")["decay_steps"] == 7500
     fixed = kwargs("consistent_floor_20k")  # the same floor with a decay length that is not scaled by the budget
     assert fixed["final_beta"] == 0.25 and fixed["decay_steps"] == 20000
+    reversible = kwargs("consistent_reversible_20k")  # the adaptive rule, per level and reversible, 20 k steps
+    assert reversible["schedule"] == "adaptive" and reversible["decay_steps"] == 20000
+    assert reversible["per_level"] is True and reversible["reversible"] is True
+    assert reversible["guide_win_rates"] == adaptive["guide_win_rates"] and reversible.get("final_beta", 0.0) == 0.0
 
 
 def test_the_fixed_decay_floor_arm_is_the_floor_arm_at_80k_and_keeps_its_decay_past_it() -> None:

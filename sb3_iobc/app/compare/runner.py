@@ -514,8 +514,9 @@ class _Recorder(BaseCallback):
 
 def rollout_row(model: Any, curriculum: Any, wall_s: float | None = None) -> dict[str, Any]:
     """One row of a run's curve, recorded at a rollout's end: the step count, the curriculum's state (``None`` /
-    empty without a :class:`CurriculumCallback`) and β; ``wall_s`` after the steps when given. Instrumented runs
-    (experiments/level3_diagnosis.py) build theirs with it, so their rows are compare's."""
+    empty without a :class:`CurriculumCallback`) and β (with a per-level β table, ``level_beta`` too); ``wall_s`` after
+    the steps when given. Instrumented runs (experiments/level3_diagnosis.py) build theirs with it, so their rows are
+    compare's."""
     row: dict[str, Any] = {"steps": int(model.num_timesteps)}
     if wall_s is not None:
         row["wall_s"] = wall_s
@@ -528,6 +529,9 @@ def rollout_row(model: Any, curriculum: Any, wall_s: float | None = None) -> dic
             "beta": float(getattr(model, "iobc_beta", 0.0)),
         }
     )
+    level_beta = getattr(model, "iobc_level_beta", None)
+    if level_beta:  # the per-level adaptive rule's β of each watched level (absent for the other arms)
+        row["level_beta"] = {str(k): float(v) for k, v in sorted(level_beta.items(), key=lambda kv: int(kv[0]))}
     return row
 
 

@@ -88,6 +88,12 @@ EXTRA = (
             beta_schedule=(("decay_steps", 20000), ("final_beta", 0.25)),
             paper="IOBC as consistent_short_floor, with the decay fixed at 20 k steps whatever the budget (at 80 k steps "
                   "the same run; for budgets past the baseline's censoring; not in the paper)"),
+    Variant("consistent_reversible_20k", "iobc_ppo_lstm", beta=2.0, env_kwargs=(("guides", CONSISTENT_GUIDES),),
+            beta_schedule=(*ADAPTIVE_SCHEDULE, ("decay_steps", 20000), ("per_level", True), ("reversible", True)),
+            paper="IOBC with the consistent level-3 guide, each guided level's β decayed over 20 k steps during "
+                  "which the agent matches that level's guide and raised again while it is observed below it "
+                  "(per-level, reversible adaptive rule; the guide kept only while the agent needs it; not in the "
+                  "paper)"),
     Variant("adaptive_consistent", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", CONSISTENT_GUIDES),),
             beta_schedule=ADAPTIVE_SCHEDULE,
             paper="IOBC as adaptive_beta, with level 3's consistent flanking guide as in iobc_consistent (not in the "
