@@ -152,6 +152,7 @@ def distill(
     level_final_beta: dict[int, float] | None = None,
     reversible: bool = False,
     checkpoint_every: int | None = None,
+    level_balance: bool = False,
 ) -> str:
     """The distilled agent of one seed, guided by the table; writes ``distilled/seed{seed}.zip`` and its JSON.
 
@@ -165,6 +166,8 @@ def distill(
     back while the student is below an expert, so a level it forgets gets its β back
     (``BetaScheduleCallback(reversible=True)``). ``checkpoint_every``: also save the student every that many steps
     (summed over envs) under ``distilled/seed{seed}_checkpoints/`` (the run is the same: saving draws nothing).
+    ``level_balance``: every level the rollout played holds an equal share of the cloning term
+    (``IOBCRecurrentPPO(iobc_level_balance=True)``) instead of its share of the steps.
 
     ``deadline`` (Unix seconds): stop there if the budget is not spent yet (the JSON records the steps made)."""
     _threads()
@@ -189,7 +192,8 @@ def distill(
         wrapper_class=ReLeGSimGuideTable,
         wrapper_kwargs={"table": table, "deterministic": greedy_experts},
     )
-    model = IOBCRecurrentPPO(hp.pop("policy"), env, iobc_beta=2.0, seed=seed, verbose=0, **hp)
+    model = IOBCRecurrentPPO(hp.pop("policy"), env, iobc_beta=2.0, seed=seed, verbose=0,
+                             iobc_level_balance=level_balance, **hp)  # fmt: skip
     started = time.perf_counter()
     model.learn(
         steps,
@@ -227,7 +231,7 @@ def distill(
                                            "level_final_beta": {str(k): v for k, v in (level_final_beta or {}).items()},
                                            "level_matched_steps": level_matched, "reversible": reversible,
                                            "final_level_beta": {str(k): v for k, v in (model._level_beta()).items()},
-                                           "greedy_experts": greedy_experts,
+                                           "level_balance": level_balance, "greedy_experts": greedy_experts,
                                            "stopped_at_deadline": bool(stop.stopped_early),
                                            "final_beta": float(model.iobc_beta),
                                            "guide_stats": stats})  # fmt: skip
@@ -455,6 +459,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS",
                         help="also save each student every STEPS env steps (distilled/seed<S>_checkpoints/; "
                              "experiments/distill_checkpoints.py evaluates them)")  # fmt: skip
+    parser.add_argument("--level-balance", action="store_true",
+                        help="each level the rollout played holds an equal share of the cloning term, not its share "
+                             "of the steps (IOBCRecurrentPPO(iobc_level_balance=True))")  # fmt: skip
     parser.add_argument("--stop-after", choices=("experts", "expert-eval", "distill", "eval"), default=None)
     parser.add_argument("--out", default="experiments/out/distill")
     args = parser.parse_args(argv)
@@ -498,7 +505,7 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"--adaptive needs every expert's win rate in (0, 1], got {rates}")
         return [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
                            args.level3_guide, args.final_beta, args.decay_steps, rates, args.per_level, level_floors,
-                           args.reversible, args.checkpoint_every))
+                           args.reversible, args.checkpoint_every, args.level_balance))
                 for s in pending]  # fmt: skip
 
     phases: list[tuple[str, Callable[[], list[tuple[Callable[..., str], tuple[Any, ...]]]]]] = [

@@ -172,17 +172,29 @@ def test_the_no_guide_warning_names_the_table_that_asked_for_guides() -> None:
 
 
 # ---------------------------------------------------------------------------------------------- the loss
+def _balance(levels: np.ndarray, guided: np.ndarray) -> np.ndarray:
+    """``iobc_level_balance``'s weight of each row, written out: G / (L · g_l) on guided rows, 0 elsewhere."""
+    played = sorted(set(levels[guided].tolist()))
+    weights = np.zeros(levels.shape)
+    for level in played:
+        rows = guided & (levels == level)
+        weights[rows] = guided.sum() / (len(played) * rows.sum())
+    return weights
+
+
+@pytest.mark.parametrize("balance", [False, True], ids=["mean", "balanced"])
 @pytest.mark.parametrize("cls", [IOBCPPO, IOBCMaskablePPO, IOBCA2C], ids=lambda c: c.__name__)
-def test_feed_forward_gradient_is_the_parents_plus_each_steps_beta_times_its_own(cls: type) -> None:
+def test_feed_forward_gradient_is_the_parents_plus_each_steps_beta_times_its_own(cls: type, balance: bool) -> None:
     """Per minibatch: the parent's gradient plus ∇ mean_i(β_i · -log π(a_guide_i|s_i)) over the guided rows, β_i from
     the row's level (levels 1-2 at 0.7 and 0.2, level 3 not in the table: ``iobc_beta``); for MaskablePPO under the
-    step's masks, a guide the masks forbid left out of the mean as at one scalar β."""
+    step's masks, a guide the masks forbid left out of the mean as at one scalar β. With ``iobc_level_balance`` each
+    β_i times G / (L · g_l), counted over the rollout's guided rows."""
     model = cls("MlpPolicy", _env(cls, episode_length=5), iobc_beta=0.9, seed=0, max_grad_norm=1e9,
                 **_kwargs(cls, n_epochs=1, batch_size=32))  # fmt: skip
     _collect(model)
     buffer = model.rollout_buffer
     rng = np.random.default_rng(0)
-    buffer.guide_levels[:] = rng.integers(1, 4, buffer.guide_levels.shape)
+    buffer.guide_levels[:] = rng.choice([1, 2, 3], buffer.guide_levels.shape, p=[0.6, 0.3, 0.1])  # unequal shares
     buffer.has_guide[rng.random(buffer.has_guide.shape) < 0.25] = 0.0
     masked = cls is IOBCMaskablePPO
     if masked:  # a third of the guides the action the step's masks forbid
@@ -192,7 +204,7 @@ def test_feed_forward_gradient_is_the_parents_plus_each_steps_beta_times_its_own
     table = {1: 0.7, 2: 0.2}
     model.iobc_beta, model.iobc_level_beta = 0.0, {1: 0.0, 2: 0.0}
     g0, _ = _gradients_of_train(model, buffer, seed=5)
-    model.iobc_beta, model.iobc_level_beta = 0.9, table
+    model.iobc_beta, model.iobc_level_beta, model.iobc_level_balance = 0.9, table, balance
     gb, logs = _gradients_of_train(model, buffer, seed=5)
     flat = model.rollout_buffer
     total = flat.buffer_size * flat.n_envs
@@ -200,7 +212,12 @@ def test_feed_forward_gradient_is_the_parents_plus_each_steps_beta_times_its_own
     order = np.random.permutation(total)
     batch = total if cls is IOBCA2C else model.batch_size
     levels = flat.guide_levels.swapaxes(0, 1).reshape(-1)  # the buffer's (env, step) order
-    betas = th.as_tensor(np.select([levels == 1, levels == 2], [0.7, 0.2], 0.9), dtype=th.float32)
+    betas_np = np.select([levels == 1, levels == 2], [0.7, 0.2], 0.9)
+    if balance:  # level 1 (the most frequent after the draw below) loses weight, the rarest gains it
+        guided_rows = flat.has_guide.reshape(-1) > 0
+        betas_np = betas_np * _balance(levels, guided_rows)
+        assert np.isclose(betas_np[guided_rows & (levels == 1)].sum() / 0.7, guided_rows.sum() / 3)
+    betas = th.as_tensor(betas_np, dtype=th.float32)
     assert len(gb) == total // batch >= 1
     for k in range(len(gb)):
         rows = order[k * batch : (k + 1) * batch]
@@ -264,6 +281,79 @@ def test_recurrent_loss_adds_each_steps_beta_times_its_guide_nll() -> None:
     np.random.seed(0)
     data = next(iter(unflattened.get(32)))
     assert loss(0.9, {1: 0.9, 2: 0.9}) == pytest.approx(loss(0.9, None), rel=1e-5)
+
+
+def test_balanced_recurrent_loss_is_the_mean_over_levels_of_each_levels_mean() -> None:
+    """IOBCRecurrentPPO, ``iobc_level_balance``, one minibatch of the whole rollout: the BC term is
+    (1/L) Σ_l β_l · mean_{i on l}(-log π(a_guide_i|s_i)) exactly, whatever the levels' shares (90 % / 10 % here), and
+    differs from the plain mean over steps; the weights average 1 over the guided steps."""
+    model = _recurrent()
+    _collect(model)
+    buffer = model.rollout_buffer
+    rng = np.random.default_rng(2)
+    buffer.guide_levels[:] = np.where(rng.random(buffer.guide_levels.shape) < 0.9, 1, 2)
+    buffer.has_guide[rng.random(buffer.has_guide.shape) < 0.2] = 0.0
+    guided_steps = buffer.has_guide > 0
+    assert {1, 2} <= set(buffer.guide_levels[guided_steps].tolist())
+    plain, only_balance = copy.deepcopy(buffer), copy.deepcopy(buffer)
+    table = {1: 0.9, 2: 0.3}
+    model.iobc_beta, model.iobc_level_beta, model.iobc_level_balance = 0.0, table, True
+    model._prepare_guide_betas()
+    for level, beta in table.items():  # each level's weights sum to β_l · G / L
+        on_level = guided_steps & (buffer.guide_levels == level)
+        assert buffer.guide_betas[on_level].sum() == pytest.approx(beta * guided_steps.sum() / 2, rel=1e-5)
+    total = buffer.buffer_size * buffer.n_envs
+    np.random.seed(0)
+    data = next(iter(buffer.get(total)))
+    model.rollout_buffer, model.iobc_level_balance = plain, False  # the same rows without the balance: β_l itself
+    model._prepare_guide_betas()
+    np.random.seed(0)
+    unbalanced = next(iter(plain.get(total)))
+    clip = model.clip_range(1.0)
+
+    def loss(beta: float, level_beta: dict[int, float] | None, balance: bool, batch: Any) -> float:
+        model.iobc_beta, model.iobc_level_beta, model.iobc_level_balance = beta, level_beta, balance
+        with th.no_grad():
+            return float(model._minibatch_loss(batch, clip, None, defaultdict(list))[0])
+
+    guided = (data.has_guide > 0) & (data.mask > 1e-8)
+    assert int(guided.sum()) == int(guided_steps.sum())  # the whole rollout, padding left out
+    with th.no_grad():
+        _, guide_lp, _ = model.policy.evaluate_actions(
+            data.observations, data.guide_actions.long().flatten(), data.lstm_states, data.episode_starts
+        )
+    row_beta = unbalanced.guide_betas  # 0.9 on level 1's rows, 0.3 on level 2's: each row's level
+    per_level = [b * -(guide_lp[guided & th.isclose(row_beta, th.tensor(b))]).mean() for b in table.values()]
+    expected = float(sum(per_level) / 2)
+    at_zero = loss(0.0, None, False, data)
+    assert loss(0.0, table, True, data) - at_zero == pytest.approx(expected, rel=1e-4, abs=1e-6)
+    steps_mean = float(-(row_beta[guided] * guide_lp[guided]).mean())  # the mean over steps, level 1 at 90 % of it
+    assert loss(0.0, table, False, unbalanced) - at_zero == pytest.approx(steps_mean, rel=1e-4, abs=1e-6)
+    assert abs(steps_mean - expected) > 0.05 * abs(expected)
+    model.rollout_buffer, model.iobc_beta, model.iobc_level_beta = only_balance, 0.9, None  # no table: one β, balanced
+    model.iobc_level_balance = True
+    model._prepare_guide_betas()
+    np.random.seed(0)
+    balanced_only = next(iter(only_balance.get(total)))
+    level_means = [-(guide_lp[guided & th.isclose(row_beta, th.tensor(b))]).mean() for b in table.values()]
+    assert loss(0.9, None, True, balanced_only) - at_zero == pytest.approx(float(0.9 * sum(level_means) / 2), rel=1e-4)
+
+
+def test_the_level_balance_is_a_bool_saved_with_the_model(tmp_path) -> None:
+    env = make_vec_env(LevelledSymbolEnv, n_envs=2, seed=0)
+    with pytest.raises(TypeError, match="iobc_level_balance must be True or False, got 'false'"):
+        IOBCPPO("MlpPolicy", env, iobc_level_balance="false", **_kwargs(IOBCPPO))
+    recurrent = IOBCRecurrentPPO("MlpLstmPolicy", env, iobc_level_balance=True, n_steps=32, batch_size=32,
+                                 policy_kwargs={"lstm_hidden_size": 16, "net_arch": [16]})  # fmt: skip
+    model = IOBCPPO("MlpPolicy", env, iobc_level_balance=True, **_kwargs(IOBCPPO))
+    for trained in (recurrent, model):  # train() writes the balanced β of every guided step (they average β)
+        trained.learn(64)
+        buffer = trained.rollout_buffer
+        betas = buffer.guide_betas.reshape(-1)[buffer.has_guide.reshape(-1) > 0]
+        assert betas.mean() == pytest.approx(2.0, rel=1e-5) and betas.std() > 0
+    model.save(tmp_path / "m.zip")
+    for loaded in (safe_load(tmp_path / "m.zip", env=env, algorithm=IOBCPPO), IOBCPPO.load(tmp_path / "m.zip", env=env)):
+        assert loaded.iobc_level_balance is True and loaded._per_step_betas()
 
 
 # ---------------------------------------------------------------------------------------------- save / load

@@ -107,16 +107,22 @@ class _GuideStorageMixin:
         level that observation was played on (0, or ``None`` for all, where unknown)."""
         self._staged = (guide_actions, has_guide, levels)
 
-    def set_guide_betas(self, beta: float, level_beta: dict[int, float] | None = None) -> None:
+    def set_guide_betas(self, beta: float, level_beta: dict[int, float] | None = None, balance: bool = False) -> None:
         """Each stored step's β before an update: ``level_beta[level]`` for a step whose level has an entry, ``beta``
-        for the others, 0 where the step has no guide. Call it before :meth:`get` (it writes the unflattened array)."""
+        for the others, 0 where the step has no guide; ``balance``: times ``G / (L · g_l)`` (``G`` guided steps, ``g_l``
+        of them on the step's level, ``L`` levels among them), so each level's steps sum to ``G / L`` times its β.
+        Call it before :meth:`get` (it writes the unflattened array)."""
         d = self.__dict__
         if d.get("generator_ready"):  # get() has flattened has_guide (not guide_levels): the rows no longer line up
             raise RuntimeError("IOBC rollout buffer: set_guide_betas() after get(); call it before training")
         betas = np.full(d["has_guide"].shape, beta, dtype=np.float32)
         for level, value in (level_beta or {}).items():
             betas[d["guide_levels"] == level] = value
-        betas[d["has_guide"] <= 0] = 0.0
+        guided = d["has_guide"] > 0
+        betas[~guided] = 0.0
+        if balance and guided.any():
+            levels, inverse, counts = np.unique(d["guide_levels"][guided], return_inverse=True, return_counts=True)
+            betas[guided] *= (guided.sum() / (len(levels) * counts))[inverse].astype(np.float32)
         self.guide_betas = betas
 
     def _store_guide(self) -> None:

@@ -26,7 +26,9 @@ The choice, and why it is exact:
   minibatch the parent drops (PPO's KL early stop) drops its BC term with it.
 * At β = 0 nothing is wrapped: training is the parent's, bit for bit.
 * With a per-level table (``iobc_level_beta``) the term is ``mean_i(β_i · -log π(a_guide_i|s_i))``, each step's β
-  from its level (stored with its guide), joined with gradient 1 instead of β.
+  from its level (stored with its guide), joined with gradient 1 instead of β. With ``iobc_level_balance`` each β_i
+  is also scaled by ``G / (L · g_l)`` (``G`` guided steps in the rollout, ``g_l`` of them on step i's level ``l``, ``L``
+  levels among them), so every level played holds an equal share of the term however rarely it is played.
 
 Why not an optimizer step pre-hook: it runs after the parent's ``clip_grad_norm_``, so the BC gradient would
 escape clipping; why not an extra ``backward`` before ``zero_grad``: the parent zeroes gradients after computing
@@ -84,7 +86,14 @@ class IOBCMixin:
     :param iobc_level_beta: per-level β, ``{level: β}``, for the steps played on those levels (read from
         ``info[guide_level_key]``); the other guided steps take ``iobc_beta``. ``None`` (default): one β for all.
         ``BetaScheduleCallback(schedule="adaptive", per_level=True)`` sets it before every update.
-    :param guide_level_key: the info key of the level an observation belongs to (for ``iobc_level_beta``)
+    :param guide_level_key: the info key of the level an observation belongs to (for ``iobc_level_beta`` and
+        ``iobc_level_balance``)
+    :param iobc_level_balance: ``True``: weigh the rollout's guided levels equally in the behavior-cloning term,
+        ``(1/L) Σ_l β_l · mean_{i on l}(-log π(a_guide_i|s_i))`` over the ``L`` levels the rollout's guided steps
+        came from, instead of the mean over all guided steps (where a level with 2 % of the steps has 2 % of the
+        term). Each guided step's β is scaled by ``G / (L · g_l)`` before the update, so a minibatch's mean is that
+        per-level mean in expectation (exactly, for a minibatch of the whole rollout) and the term keeps its scale
+        (the weights average 1). Steps without a level form one group. Default ``False``: the paper's mean.
     :param demonstrations: recorded episodes (:class:`~sb3_iobc.common.demonstrations.Demonstrations`) whose actions
         are cloned beside the guide's, or ``None``. Checked against the env's spaces here; not saved with the model
         (pass it to ``load`` again, or call :meth:`set_demonstrations`).
@@ -125,6 +134,7 @@ class IOBCMixin:
         guide_key: str = "guide_action",
         iobc_level_beta: Mapping[int, float] | None = None,
         guide_level_key: str = "level",
+        iobc_level_balance: bool = False,
         demonstrations: Demonstrations | None = None,
         demo_beta: float = 1.0,
         demo_beta_schedule: str = "constant",
@@ -144,6 +154,8 @@ class IOBCMixin:
                 f"demo_beta_schedule={demo_beta_schedule!r} needs demo_beta_decay_steps, a positive number of environment "
                 f"steps, got {demo_beta_decay_steps!r}"
             )
+        if not isinstance(iobc_level_balance, bool | np.bool_):  # a YAML "false" string would be truthy
+            raise TypeError(f"iobc_level_balance must be True or False, got {iobc_level_balance!r}")
         for name, size in (("demo_batch_size", demo_batch_size), ("demo_sequence_length", demo_sequence_length)):
             if size is not None and (isinstance(size, bool) or int(size) <= 0):
                 raise ValueError(f"{name} must be None or a positive number of steps, got {size!r}")
@@ -152,6 +164,7 @@ class IOBCMixin:
         self.guide_key = guide_key
         self.iobc_level_beta = check_level_beta(iobc_level_beta)
         self.guide_level_key = guide_level_key
+        self.iobc_level_balance = bool(iobc_level_balance)
         self.demo_beta = float(demo_beta)
         self.demo_beta_initial = float(demo_beta)
         self.demo_beta_schedule = demo_beta_schedule
@@ -251,22 +264,33 @@ class IOBCMixin:
         """``iobc_level_beta`` with integer levels (a saved model's JSON gives them as strings)."""
         return check_level_beta(getattr(self, "iobc_level_beta", None)) or {}
 
+    def _per_step_betas(self) -> bool:
+        """Whether each guided step carries a β of its own (``iobc_level_beta`` or ``iobc_level_balance``): the loss then
+        reads ``guide_betas`` (:meth:`_prepare_guide_betas`) instead of one scalar β."""
+        return bool(self._level_beta()) or bool(getattr(self, "iobc_level_balance", False))
+
     def _max_guide_beta(self) -> float:
         """The largest β any guided step can have: the guide term is evaluated only when it is above 0."""
         return max([float(self.iobc_beta), *self._level_beta().values()])
 
     def _prepare_guide_betas(self) -> None:
-        """Write each stored step's β into the rollout buffer (per level, see ``iobc_level_beta``) before its update;
-        warns once when guided steps name no level, so the table cannot reach them (they take ``iobc_beta``)."""
+        """Write each stored step's β into the rollout buffer (per level, see ``iobc_level_beta``; balanced across levels
+        with ``iobc_level_balance``) before its update; warns once when guided steps name no level, so the table
+        cannot reach them (they take ``iobc_beta``) and the balance counts them as one level."""
         buffer = self.rollout_buffer
-        buffer.set_guide_betas(float(self.iobc_beta), self._level_beta())
+        balance = bool(getattr(self, "iobc_level_balance", False))
+        buffer.set_guide_betas(float(self.iobc_beta), self._level_beta(), balance=balance)
         if not self._level_arrival_checked:
             self._level_arrival_checked = True
             unnamed = int(((buffer.has_guide > 0) & (buffer.guide_levels == 0)).sum())
             if unnamed:
+                asked = " and ".join(
+                    name for name, on in (("iobc_level_beta", bool(self._level_beta())), ("iobc_level_balance", balance)) if on
+                )
                 warnings.warn(
-                    f"{type(self).__name__}: iobc_level_beta is set, but {unnamed} guided steps of this rollout came "
-                    f"without a level in info[{self.guide_level_key!r}] (reset infos included), so they take iobc_beta. "
+                    f"{type(self).__name__}: {asked} is set, but {unnamed} guided steps of this rollout came "
+                    f"without a level in info[{self.guide_level_key!r}] (reset infos included), so they take iobc_beta "
+                    "and count as one level. "
                     "Put the level in every info that carries a guide (sb3_iobc.GuideWrapper with a guide table does) "
                     "or pass the env's key as guide_level_key.",
                     stacklevel=3,
@@ -515,7 +539,7 @@ class FeedForwardIOBCMixin(IOBCMixin):
         guide_stats = self.rollout_buffer.guide_statistics()
         logs: dict[str, list[float]] = defaultdict(list)
         beta = self._max_guide_beta()
-        per_level = bool(self._level_beta())
+        per_level = self._per_step_betas()
         if per_level:
             self._prepare_guide_betas()
         self._update_demo_beta()
@@ -540,7 +564,8 @@ class FeedForwardIOBCMixin(IOBCMixin):
         per_level: bool = False,
     ) -> Callable[..., tuple[th.Tensor, th.Tensor, th.Tensor | None]]:
         """``policy.evaluate_actions`` whose ``log_prob`` also carries the gradient of β·bc (and β_demo·demo_bc) on
-        this minibatch; ``per_level``: of ``mean(β_i · -log π(a_guide_i|s_i))`` with each row's own β
+        this minibatch; ``per_level`` (a table or the level balance): of ``mean(β_i · -log π(a_guide_i|s_i))`` with
+        each row's own β
         (:meth:`_prepare_guide_betas`) instead."""
         policy = self.policy
         buffer = self.rollout_buffer

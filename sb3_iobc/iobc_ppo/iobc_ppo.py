@@ -51,6 +51,8 @@ class IOBCRecurrentPPO(IOBCMixin, RecurrentPPO):
     :param iobc_level_beta: per-level β ``{level: β}`` for the guided steps of those levels (``info[guide_level_key]``),
         ``iobc_beta`` for the others; set before every update by ``BetaScheduleCallback(per_level=True)``
     :param guide_level_key: the info key of an observation's level
+    :param iobc_level_balance: ``True``: every level the rollout's guided steps came from holds an equal share of the
+        behavior-cloning term, however rarely it is played (see :class:`~sb3_iobc.common.iobc.IOBCMixin`)
     :param demonstrations: recorded episodes cloned beside the guide
         (:class:`~sb3_iobc.common.demonstrations.Demonstrations`; not saved with the model), and ``demo_beta``,
         ``demo_beta_schedule``, ``demo_beta_decay_steps``, ``demo_beta_final``, ``demo_batch_size``,
@@ -115,7 +117,7 @@ class IOBCRecurrentPPO(IOBCMixin, RecurrentPPO):
         mask = data.mask > 1e-8
         guided = (data.has_guide > 0) & mask
         beta = float(self.iobc_beta)
-        per_level = bool(self._level_beta())  # each step's β from its level (data.guide_betas), else one β for all
+        per_level = self._per_step_betas()  # each step's β (data.guide_betas: its level's, balanced), else one β for all
         with_guide = self._max_guide_beta() > 0 and bool(guided.any())  # at β = 0 log π(a_guide|s) is never computed
         values, log_prob, entropy, guide_log_prob = self._evaluate(
             data, actions, guide_actions if with_guide else None, guided
@@ -195,7 +197,7 @@ class IOBCRecurrentPPO(IOBCMixin, RecurrentPPO):
         clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
         clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
         guide_stats = self.rollout_buffer.guide_statistics()
-        if self._level_beta():
+        if self._per_step_betas():
             self._prepare_guide_betas()
         self._update_demo_beta()
         logs: dict[str, list[float]] = defaultdict(list)
