@@ -31,6 +31,7 @@ from sb3_iobc.app.compare.runner import (
     source_commit,
 )
 from sb3_iobc.app.compare.summary import load_runs, write_table
+from sb3_iobc.app.compare.variants import Variant
 from sb3_iobc.app.zoo import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -507,6 +508,14 @@ def test_an_arms_beta_schedule_reaches_its_beta_callback() -> None:
     assert reversible["schedule"] == "adaptive" and reversible["decay_steps"] == 20000
     assert reversible["per_level"] is True and reversible["reversible"] is True
     assert reversible["guide_win_rates"] == adaptive["guide_win_rates"] and reversible.get("final_beta", 0.0) == 0.0
+
+
+def test_an_arm_that_names_its_decay_length_twice_is_refused() -> None:
+    """decay_fraction and beta_schedule's decay_steps both set the decay length; the runner would let the fraction
+    win without a word, so the arm is refused where it is written, naming both."""
+    with pytest.raises(ValueError, match=r"arm 'twice': .*decay_fraction=0\.5.*decay_steps=20000.*not both"):
+        Variant("twice", "iobc_ppo_lstm", decay_fraction=0.5, beta_schedule=(("decay_steps", 20000),))
+    Variant("once", "iobc_ppo_lstm", decay_fraction=0.5, beta_schedule=(("final_beta", 0.25),))  # other keys: fine
 
 
 def test_the_fixed_decay_floor_arm_is_the_floor_arm_at_80k_and_keeps_its_decay_past_it() -> None:

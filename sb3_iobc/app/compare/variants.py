@@ -34,6 +34,13 @@ class Variant:
     beta_schedule: tuple[tuple[str, Any], ...] = ()
     curriculum: tuple[tuple[str, Any], ...] = ()
 
+    def __post_init__(self) -> None:
+        if self.decay_fraction is not None and "decay_steps" in dict(self.beta_schedule):
+            raise ValueError(
+                f"arm {self.name!r}: give its decay length once, as decay_fraction={self.decay_fraction} (a share of "
+                f"the budget) or as beta_schedule's decay_steps={dict(self.beta_schedule)['decay_steps']} (steps), not both"
+            )
+
 
 MAIN = (
     Variant("iobc", "iobc_ppo_lstm", decay_fraction=0.5, paper="IOBC, β = 2 decayed over 40 M steps (Fig. 7-10, blue)"),
