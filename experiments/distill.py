@@ -39,6 +39,14 @@ from typing import Any
 import numpy as np
 
 EVAL_SEED = 900_000  # evaluation episodes use seeds EVAL_SEED + episode (none of training's)
+
+
+def eval_dir(out: str | Path, eval_seed: int = EVAL_SEED) -> Path:
+    """Where the evaluations on the episodes seeded from ``eval_seed`` go: ``eval/`` for the default episodes,
+    ``eval_seed{N}/`` for another set (``--eval-seed``: the same players measured again on other episodes)."""
+    return Path(out) / ("eval" if eval_seed == EVAL_SEED else f"eval_seed{eval_seed}")
+
+
 RULE_GUIDES = {1: "move_to_position", 2: "move_to_position", 3: "flanking"}
 EXPERT_LEVELS = (4, 5)
 OWN_SETTINGS = ("iobc_beta", "callback", "n_timesteps")
@@ -247,8 +255,11 @@ def _level_env(level: int) -> Any:
     return gym.make(f"ReLeGSim-Small-Level{level}-v0", guided_levels=())
 
 
-def evaluate_model(path: str, level: int, episodes: int, deterministic: bool, parallel: int = 100) -> dict[str, Any]:
-    """Win rate of a saved model on ``episodes`` seeded episodes of ``level``, ``parallel`` envs in one batch."""
+def evaluate_model(
+    path: str, level: int, episodes: int, deterministic: bool, parallel: int = 100, eval_seed: int = EVAL_SEED
+) -> dict[str, Any]:
+    """Win rate of a saved model on ``episodes`` seeded episodes of ``level`` (seeds ``eval_seed`` + episode),
+    ``parallel`` envs in one batch."""
     from sb3_iobc.common.safe_load import safe_load
 
     k = min(parallel, episodes)
@@ -261,7 +272,7 @@ def evaluate_model(path: str, level: int, episodes: int, deterministic: bool, pa
     starts = np.ones(k, dtype=bool)
     next_episode = 0
     for i in range(k):
-        obs[i], _ = envs[i].reset(seed=EVAL_SEED + next_episode)
+        obs[i], _ = envs[i].reset(seed=eval_seed + next_episode)
         playing[i], next_episode = next_episode, next_episode + 1
     state = None
     while any(p >= 0 for p in playing):
@@ -276,7 +287,7 @@ def evaluate_model(path: str, level: int, episodes: int, deterministic: bool, pa
             if term or trunc:
                 wins[playing[i]] = bool(info.get("is_success"))
                 if next_episode < episodes:
-                    obs[i], _ = envs[i].reset(seed=EVAL_SEED + next_episode)
+                    obs[i], _ = envs[i].reset(seed=eval_seed + next_episode)
                     playing[i], next_episode = next_episode, next_episode + 1
                     starts[i] = True
                 else:
@@ -285,7 +296,7 @@ def evaluate_model(path: str, level: int, episodes: int, deterministic: bool, pa
             "wins": int(wins.sum()), "mean_length": float(lengths.mean())}  # fmt: skip
 
 
-def evaluate_rule(name: str, level: int, episodes: int) -> dict[str, Any]:
+def evaluate_rule(name: str, level: int, episodes: int, eval_seed: int = EVAL_SEED) -> dict[str, Any]:
     """Win rate of a rule guide on the same seeded episodes (``sb3_iobc.app.actors.guide_actor``)."""
     from sb3_iobc.app.actors import guide_actor
     from sb3_iobc.app.zoo_guides import RULE_GUIDES as NAMES
@@ -294,7 +305,7 @@ def evaluate_rule(name: str, level: int, episodes: int) -> dict[str, Any]:
     act = guide_actor(NAMES.get(name, name), env, seed=0)
     wins, lengths = 0, []
     for ep in range(episodes):
-        obs, _ = env.reset(seed=EVAL_SEED + ep)
+        obs, _ = env.reset(seed=eval_seed + ep)
         start, done, steps = True, False, 0
         while not done:
             obs, _, term, trunc, info = env.step(act(obs, start))
@@ -314,30 +325,32 @@ def eval_job(
     agent: str = "",
     sampled: bool = True,
     greedy: bool = True,
+    eval_seed: int = EVAL_SEED,
 ) -> str:
-    """Evaluate one player on ``levels``, writing ``eval/{kind}_{name}.json``.
+    """Evaluate one player on ``levels``, writing ``eval/{kind}_{name}.json`` (:func:`eval_dir` of ``eval_seed``).
 
     ``kind``: ``expert`` / ``distilled`` (the zip ``name`` in its folder, played greedily unless not ``greedy`` and,
     with ``sampled``, with sampled actions too) or ``rule`` (the rule guide ``agent``)."""
     _threads()
-    path = Path(out) / "eval" / f"{kind}_{name}.json"
+    path = eval_dir(out, eval_seed) / f"{kind}_{name}.json"
     started = time.perf_counter()
     rows = []
     for level in levels:
         if kind == "rule":
-            rows.append(evaluate_rule(agent, level, episodes))
+            rows.append(evaluate_rule(agent, level, episodes, eval_seed=eval_seed))
             continue
         zip_path = Path(out) / ("experts" if kind == "expert" else "distilled") / f"{name}.zip"
         for deterministic in [True] * greedy + [False] * sampled:
-            rows.append(evaluate_model(str(zip_path), level, episodes, deterministic))
-    _write(path, {"kind": kind, "name": name, "rows": rows, "wall_s": round(time.perf_counter() - started, 1)})
+            rows.append(evaluate_model(str(zip_path), level, episodes, deterministic, eval_seed=eval_seed))
+    _write(path, {"kind": kind, "name": name, "rows": rows, "eval_seed": eval_seed,
+                  "wall_s": round(time.perf_counter() - started, 1)})  # fmt: skip
     return f"eval {kind} {name}: " + ", ".join(f"L{r['level']}{'' if r.get('deterministic', True) else ' sampled'} "
                                               f"{r['win_rate']:.2f}" for r in rows)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------- summary
-def _eval_rows(out: Path, kind: str, name: str) -> list[dict[str, Any]]:
-    return json.loads((out / "eval" / f"{kind}_{name}.json").read_text())["rows"]
+def _eval_rows(out: Path, kind: str, name: str, eval_seed: int = EVAL_SEED) -> list[dict[str, Any]]:
+    return json.loads((eval_dir(out, eval_seed) / f"{kind}_{name}.json").read_text())["rows"]
 
 
 def _rate(rows: list[dict[str, Any]], level: int, greedy: bool) -> float:
@@ -345,23 +358,33 @@ def _rate(rows: list[dict[str, Any]], level: int, greedy: bool) -> float:
     return found[0] if found else float("nan")
 
 
-def reference_rates(out: Path, deterministic: bool, rule_guides: dict[int, str] | None = None) -> dict[int, float]:
+def reference_rates(
+    out: Path, deterministic: bool, rule_guides: dict[int, str] | None = None, eval_seed: int = EVAL_SEED
+) -> dict[int, float]:
     """Each level's expert win rate, from the expert evaluations: the rule guide's on levels 1-3, the RL expert's
     in the mode it guides in (``deterministic``: greedy; else sampled) on levels 4-5. A rule evaluation of another
     guide than ``rule_guides`` names (a copied file) is an error."""
     rates = {}
     for level, agent in (rule_guides or RULE_GUIDES).items():
-        rows = _eval_rows(out, "rule", f"level{level}")
+        rows = _eval_rows(out, "rule", f"level{level}", eval_seed)
         if any(r.get("agent", agent) != agent for r in rows):
-            raise SystemExit(f"{out}/eval/rule_level{level}.json evaluates {rows[0].get('agent')!r}, not {agent!r}")
+            where = eval_dir(out, eval_seed) / f"rule_level{level}.json"
+            raise SystemExit(f"{where} evaluates {rows[0].get('agent')!r}, not {agent!r}")
         rates[level] = _rate(rows, level, True)
     for level in EXPERT_LEVELS:
-        rates[level] = _rate(_eval_rows(out, "expert", f"level{level}"), level, deterministic)
+        rates[level] = _rate(_eval_rows(out, "expert", f"level{level}", eval_seed), level, deterministic)
     return rates
 
 
-def summary(out: Path, seeds: list[int], deterministic: bool = False, rule_guides: dict[int, str] | None = None) -> str:
-    """The per-level table (markdown): each level's expert, each distilled seed, and their ratio.
+def summary(
+    out: Path,
+    seeds: list[int],
+    deterministic: bool = False,
+    rule_guides: dict[int, str] | None = None,
+    eval_seed: int = EVAL_SEED,
+) -> str:
+    """The per-level table (markdown): each level's expert, each distilled seed, and their ratio, on the evaluation
+    episodes seeded from ``eval_seed``.
 
     The reference of levels 1-3 is the rule guide; of levels 4-5 the RL expert in the mode it guided in
     (``deterministic``: greedy; else sampled). The distilled agent is compared in that same mode."""
@@ -370,14 +393,14 @@ def summary(out: Path, seeds: list[int], deterministic: bool = False, rule_guide
     def both(rs: list[dict[str, Any]], level: int) -> str:
         return " / ".join("-" if np.isnan(x) else f"{x:.2f}" for x in (_rate(rs, level, True), _rate(rs, level, False)))
 
-    rates = reference_rates(out, deterministic, rule_guides)
+    rates = reference_rates(out, deterministic, rule_guides, eval_seed)
     reference: dict[int, tuple[str, str, float]] = {}
     for level, name in (rule_guides or RULE_GUIDES).items():
         reference[level] = (f"rule agent `{name}`", f"{rates[level]:.2f}", rates[level])
     for level in EXPERT_LEVELS:
-        reference[level] = (f"RL expert `level{level}.zip`", both(_eval_rows(out, "expert", f"level{level}"), level),
-                            rates[level])  # fmt: skip
-    distilled = {s: _eval_rows(out, "distilled", f"seed{s}") for s in seeds}
+        shown = both(_eval_rows(out, "expert", f"level{level}", eval_seed), level)
+        reference[level] = (f"RL expert `level{level}.zip`", shown, rates[level])
+    distilled = {s: _eval_rows(out, "distilled", f"seed{s}", eval_seed) for s in seeds}
     lines = [
         "| level | expert (guide) | expert win rate (greedy / sampled) | "
         + " | ".join(f"distilled seed {s} (greedy / sampled)" for s in seeds)
@@ -403,7 +426,8 @@ def summary(out: Path, seeds: list[int], deterministic: bool = False, rule_guide
         + ", ".join(f"{r['steps']:,} (seed {r['seed']}, {r['wall_s']:.0f} s"
                     + (f"; stopped at the time limit, β at {r['final_beta']:.2f}" if r.get("stopped_at_deadline") else "")
                     + ")" for r in runs) + " steps per seed.",
-        f"Target (≥ 90 % of the expert on every level, every seed, {mode}): {'met' if met_all else 'NOT met'}.",
+        f"Target (≥ 90 % of the expert on every level, every seed, {mode}): {'met' if met_all else 'NOT met'}"
+        + ("." if eval_seed == EVAL_SEED else f" (evaluation episodes seeded from {eval_seed}).")
     ]  # fmt: skip
     return "\n".join(lines)
 
@@ -462,6 +486,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--level-balance", action="store_true",
                         help="each level the rollout played holds an equal share of the cloning term, not its share "
                              "of the steps (IOBCRecurrentPPO(iobc_level_balance=True))")  # fmt: skip
+    parser.add_argument("--eval-seed", type=int, default=EVAL_SEED,
+                        help="first seed of the evaluation episodes (default %(default)s); another value evaluates "
+                             "every player again on other episodes, into eval_seed<N>/ and summary_eval<N>.md")  # fmt: skip
     parser.add_argument("--stop-after", choices=("experts", "expert-eval", "distill", "eval"), default=None)
     parser.add_argument("--out", default="experiments/out/distill")
     args = parser.parse_args(argv)
@@ -496,11 +523,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.distill_steps >= args.expert_steps * len(EXPERT_LEVELS):
         parser.error("--distill-steps must be smaller than the experts' budget together (the point of the experiment)")
     rule_guides = {**RULE_GUIDES, 3: args.level3_guide}
+    seed, evals = args.eval_seed, eval_dir(out, args.eval_seed)
 
     def distill_jobs() -> list[tuple[Callable[..., str], tuple[Any, ...]]]:
         # the adaptive rule's targets are the experts' evaluated win rates: read once the expert-eval phase is done
         pending = [s for s in args.seeds if not (out / "distilled" / f"seed{s}.zip").exists()]
-        rates = reference_rates(out, args.greedy_experts, rule_guides) if args.adaptive and pending else None
+        rates = reference_rates(out, args.greedy_experts, rule_guides, seed) if args.adaptive and pending else None
         if rates and not all(0 < r <= 1 for r in rates.values()):  # nan: that mode was not evaluated
             raise SystemExit(f"--adaptive needs every expert's win rate in (0, 1], got {rates}")
         return [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
@@ -512,17 +540,18 @@ def main(argv: list[str] | None = None) -> int:
         ("experts", lambda: [(train_expert, (lv, args.expert_steps, args.expert_seed, args.out)) for lv in EXPERT_LEVELS
                      if not (out / "experts" / f"level{lv}.zip").exists()]),
         ("expert-eval", lambda: [(eval_job, ("expert", f"level{lv}", [lv], args.episodes, args.out, "",
-                                     args.sampled or args.sampled_only, not args.sampled_only))
+                                     args.sampled or args.sampled_only, not args.sampled_only, seed))
                          for lv in EXPERT_LEVELS
-                         if not (out / "eval" / f"expert_level{lv}.json").exists()]
-                        + [(eval_job, ("rule", f"level{lv}", [lv], args.episodes, args.out, rule_guides[lv], False))
+                         if not (evals / f"expert_level{lv}.json").exists()]
+                        + [(eval_job, ("rule", f"level{lv}", [lv], args.episodes, args.out, rule_guides[lv], False, True,
+                                       seed))
                            for lv in rule_guides
-                           if not (out / "eval" / f"rule_level{lv}.json").exists()]),
+                           if not (evals / f"rule_level{lv}.json").exists()]),
         ("distill", distill_jobs),
         ("eval", lambda: [(eval_job, ("distilled", f"seed{s}", [1, 2, 3, 4, 5], args.episodes, args.out, "", True,
-                              not args.sampled_only))
+                              not args.sampled_only, seed))
                   for s in args.seeds
-                  if not (out / "eval" / f"distilled_seed{s}.json").exists()]),
+                  if not (evals / f"distilled_seed{s}.json").exists()]),
     ]  # fmt: skip
     for name, make_jobs in phases:
         started = time.perf_counter()
@@ -531,8 +560,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"phase {name}: {len(jobs)} job(s) in {time.perf_counter() - started:.0f} s", flush=True)
         if args.stop_after == name:
             return 0
-    table = summary(out, args.seeds, deterministic=args.greedy_experts, rule_guides=rule_guides)
-    (out / "summary.md").write_text(table + "\n")
+    table = summary(out, args.seeds, deterministic=args.greedy_experts, rule_guides=rule_guides, eval_seed=seed)
+    (out / ("summary.md" if seed == EVAL_SEED else f"summary_eval{seed}.md")).write_text(table + "\n")
     print(table)
     return 0
 

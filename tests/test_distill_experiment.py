@@ -56,3 +56,10 @@ def test_every_phase_at_a_tiny_budget_then_nothing_to_redo(tmp_path: Path, capsy
     out = capsys.readouterr().out
     assert all(f"phase {name}: 0 job(s)" in out for name in ("experts", "expert-eval", "distill", "eval"))
     assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.suffix in (".zip", ".json")} == written
+
+    assert distill.main([*argv, "--eval-seed", "123"]) == 0  # the same players again, on other episodes
+    again = tmp_path / "eval_seed123"
+    assert sorted(p.name for p in again.iterdir()) == sorted(p.name for p in (tmp_path / "eval").iterdir())
+    assert all(json.loads(p.read_text())["eval_seed"] == 123 for p in again.iterdir())
+    assert "seeded from 123" in (tmp_path / "summary_eval123.md").read_text()
+    assert {p: p.stat().st_mtime_ns for p in written} == written  # nothing trained or evaluated again in place
