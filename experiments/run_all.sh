@@ -197,3 +197,26 @@ $PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-st
   --final-beta 0.25 --level3-guide consistent_flanking --seeds 1 --episodes 500 --sampled-only --workers 1 \
   --expert-seed 1 --checkpoint-every 5120 --stop-after distill --out experiments/out/distill_per_level_floor_consistent_e1_ckpt
 $PY experiments/distill_checkpoints.py experiments/out/distill_per_level_floor_consistent_e1_ckpt --seed 1 --level 2 --episodes 100
+# Issue #21 §1: the arm that keeps the guide only while the agent is below it (per-level adaptive clocks that run
+# back, the consistent level-3 guide), the same start and budget, into the same folder (its tables name all three arms)
+$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants consistent_reversible_20k \
+  --initial-levels 3 --checkpoint-every 10000 --out experiments/out/start3_160k
+$PY experiments/report.py --level3 experiments/out/start3_160k > experiments/out/start3_160k/tables.md
+$PY experiments/report.py --claims experiments/out/start3_160k >> experiments/out/start3_160k/tables.md
+$PY experiments/level3_diagnosis.py curves experiments/out/start3_160k --out experiments/out/start3_160k
+# Issue #21 §2: Fig. 5 (β = 2 decayed over 0.25 vs 0.75 of the budget) at the budget where the 3-level start's
+# baseline passes level 3 in most seeds (160 k), seeds 0-2 first, then 3-4 (resumable: finished runs are kept)
+$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long \
+  --initial-levels 3 --checkpoint-every 10000 --out experiments/out/start3_160k_fig5
+# Issue #22 §3: the reversible floor run again with each level's equal share of the cloning term (--level-balance),
+# the same seed-1 experts and their evaluations
+O=experiments/out/distill_per_level_floor_consistent_e1_rev_bal; mkdir -p $O/experts $O/eval
+cp experiments/out/distill_per_level_floor_consistent_e1_rev/experts/* $O/experts/
+cp experiments/out/distill_per_level_floor_consistent_e1_rev/eval/{expert,rule}_* $O/eval/
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
+  --reversible --level-balance --final-beta 0.25 --level3-guide consistent_flanking --seeds 0 1 2 3 --episodes 500 \
+  --sampled-only --workers 2 --expert-seed 1 --out $O
+# ... and every player evaluated again on 500 other episodes (seed 0's level 2 was at the bar on the first set)
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
+  --reversible --level-balance --final-beta 0.25 --level3-guide consistent_flanking --seeds 0 1 2 3 --episodes 500 \
+  --sampled-only --workers 2 --expert-seed 1 --eval-seed 950000 --out $O
