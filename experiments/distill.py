@@ -446,6 +446,45 @@ def _call(job: tuple[Callable[..., str], tuple[Any, ...]]) -> str:
     return fn(*args)
 
 
+def _checked(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[int, float]:
+    """Refuse contradictory or out-of-range arguments by name (``parser.error``); return ``--level-final-beta``'s
+    floors ``{level: β}``."""
+    out = Path(args.out)
+    if args.per_level and not args.adaptive:
+        parser.error("--per-level gives each level its own adaptive clock: it needs --adaptive")
+    level_floors: dict[int, float] = {}
+    for item in args.level_final_beta:
+        level, _, value = item.partition("=")
+        try:
+            level_floors[int(level)] = float(value)
+        except ValueError:
+            parser.error(f"--level-final-beta takes LEVEL=BETA items, got {item!r}")
+        if not 1 <= int(level) <= 5 or not 0 <= float(value) <= 2:
+            parser.error(f"--level-final-beta {item!r}: levels are 1-5 and β is in [0, 2]")
+    if args.reversible and not args.adaptive:
+        parser.error("--reversible runs the adaptive clocks backwards: it needs --adaptive")
+    if level_floors and not args.per_level:
+        parser.error("--level-final-beta sets the floors of the per-level clocks: it needs --per-level")
+    if args.decay_steps is not None and args.decay_steps < 1:
+        parser.error(f"--decay-steps must be at least 1, got {args.decay_steps}")
+    if args.adaptive and (args.sampled_only if args.greedy_experts else not (args.sampled or args.sampled_only)):
+        parser.error(
+            "--adaptive paces β by the experts' win rates in the mode they guide in: evaluate it "
+            "(--sampled or --sampled-only; with --greedy-experts, not --sampled-only)"
+        )
+    if args.distill_steps >= args.expert_steps * len(EXPERT_LEVELS):
+        parser.error("--distill-steps must be smaller than the experts' budget together (the point of the experiment)")
+    if args.eval_seed < 100_000:
+        parser.error(f"--eval-seed must be at least 100000 (apart from the training seeds), got {args.eval_seed}")
+    untrained = [s for s in args.seeds if not (out / "distilled" / f"seed{s}.zip").exists()]
+    if args.eval_seed != EVAL_SEED and untrained:
+        parser.error(
+            f"--eval-seed evaluates trained students again, but seeds {untrained} have no student in {out}/distilled: "
+            "train them first (without --eval-seed)"
+        )
+    return level_floors
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--expert-steps", type=int, default=50_000)
@@ -498,37 +537,15 @@ def main(argv: list[str] | None = None) -> int:
         hh, mm = (int(x) for x in args.train_until.split(":"))
         now = time.gmtime()
         deadline = time.mktime((now.tm_year, now.tm_mon, now.tm_mday, hh, mm, 0, 0, 0, 0)) - time.timezone
-    if args.per_level and not args.adaptive:
-        parser.error("--per-level gives each level its own adaptive clock: it needs --adaptive")
-    level_floors: dict[int, float] = {}
-    for item in args.level_final_beta:
-        level, _, value = item.partition("=")
-        try:
-            level_floors[int(level)] = float(value)
-        except ValueError:
-            parser.error(f"--level-final-beta takes LEVEL=BETA items, got {item!r}")
-        if not 1 <= int(level) <= 5 or not 0 <= float(value) <= 2:
-            parser.error(f"--level-final-beta {item!r}: levels are 1-5 and β is in [0, 2]")
-    if args.reversible and not args.adaptive:
-        parser.error("--reversible runs the adaptive clocks backwards: it needs --adaptive")
-    if level_floors and not args.per_level:
-        parser.error("--level-final-beta sets the floors of the per-level clocks: it needs --per-level")
-    if args.decay_steps is not None and args.decay_steps < 1:
-        parser.error(f"--decay-steps must be at least 1, got {args.decay_steps}")
-    if args.adaptive and (args.sampled_only if args.greedy_experts else not (args.sampled or args.sampled_only)):
-        parser.error(
-            "--adaptive paces β by the experts' win rates in the mode they guide in: evaluate it "
-            "(--sampled or --sampled-only; with --greedy-experts, not --sampled-only)"
-        )
-    if args.distill_steps >= args.expert_steps * len(EXPERT_LEVELS):
-        parser.error("--distill-steps must be smaller than the experts' budget together (the point of the experiment)")
+    level_floors = _checked(parser, args)
     rule_guides = {**RULE_GUIDES, 3: args.level3_guide}
-    seed, evals = args.eval_seed, eval_dir(out, args.eval_seed)
+    eval_seed, evals = args.eval_seed, eval_dir(out, args.eval_seed)
 
     def distill_jobs() -> list[tuple[Callable[..., str], tuple[Any, ...]]]:
         # the adaptive rule's targets are the experts' evaluated win rates: read once the expert-eval phase is done
         pending = [s for s in args.seeds if not (out / "distilled" / f"seed{s}.zip").exists()]
-        rates = reference_rates(out, args.greedy_experts, rule_guides, seed) if args.adaptive and pending else None
+        # the training targets are always the default episodes' (a student trained once serves every --eval-seed)
+        rates = reference_rates(out, args.greedy_experts, rule_guides) if args.adaptive and pending else None
         if rates and not all(0 < r <= 1 for r in rates.values()):  # nan: that mode was not evaluated
             raise SystemExit(f"--adaptive needs every expert's win rate in (0, 1], got {rates}")
         return [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
@@ -540,16 +557,16 @@ def main(argv: list[str] | None = None) -> int:
         ("experts", lambda: [(train_expert, (lv, args.expert_steps, args.expert_seed, args.out)) for lv in EXPERT_LEVELS
                      if not (out / "experts" / f"level{lv}.zip").exists()]),
         ("expert-eval", lambda: [(eval_job, ("expert", f"level{lv}", [lv], args.episodes, args.out, "",
-                                     args.sampled or args.sampled_only, not args.sampled_only, seed))
+                                     args.sampled or args.sampled_only, not args.sampled_only, eval_seed))
                          for lv in EXPERT_LEVELS
                          if not (evals / f"expert_level{lv}.json").exists()]
                         + [(eval_job, ("rule", f"level{lv}", [lv], args.episodes, args.out, rule_guides[lv], False, True,
-                                       seed))
+                                       eval_seed))
                            for lv in rule_guides
                            if not (evals / f"rule_level{lv}.json").exists()]),
         ("distill", distill_jobs),
         ("eval", lambda: [(eval_job, ("distilled", f"seed{s}", [1, 2, 3, 4, 5], args.episodes, args.out, "", True,
-                              not args.sampled_only, seed))
+                              not args.sampled_only, eval_seed))
                   for s in args.seeds
                   if not (evals / f"distilled_seed{s}.json").exists()]),
     ]  # fmt: skip
@@ -560,8 +577,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"phase {name}: {len(jobs)} job(s) in {time.perf_counter() - started:.0f} s", flush=True)
         if args.stop_after == name:
             return 0
-    table = summary(out, args.seeds, deterministic=args.greedy_experts, rule_guides=rule_guides, eval_seed=seed)
-    (out / ("summary.md" if seed == EVAL_SEED else f"summary_eval{seed}.md")).write_text(table + "\n")
+    table = summary(out, args.seeds, deterministic=args.greedy_experts, rule_guides=rule_guides, eval_seed=eval_seed)
+    (out / ("summary.md" if eval_seed == EVAL_SEED else f"summary_eval{eval_seed}.md")).write_text(table + "\n")
     print(table)
     return 0
 

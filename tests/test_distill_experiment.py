@@ -25,6 +25,8 @@ distill = pytest.importorskip("distill", reason="experiments/distill.py")  # the
         (["--decay-steps", "0"], "--decay-steps must be at least 1, got 0"),
         (["--adaptive"], "--adaptive paces β by the experts' win rates in the mode they guide in"),
         (["--expert-steps", "100", "--distill-steps", "200"], "--distill-steps must be smaller than the experts'"),
+        (["--eval-seed", "123"], "--eval-seed must be at least 100000 (apart from the training seeds), got 123"),
+        (["--eval-seed", "950000"], "--eval-seed evaluates trained students again, but seeds [0, 1] have no student"),
     ],
 )
 def test_bad_arguments_are_refused_by_name(args: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
@@ -57,9 +59,9 @@ def test_every_phase_at_a_tiny_budget_then_nothing_to_redo(tmp_path: Path, capsy
     assert all(f"phase {name}: 0 job(s)" in out for name in ("experts", "expert-eval", "distill", "eval"))
     assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.suffix in (".zip", ".json")} == written
 
-    assert distill.main([*argv, "--eval-seed", "123"]) == 0  # the same players again, on other episodes
-    again = tmp_path / "eval_seed123"
+    assert distill.main([*argv, "--eval-seed", "950000"]) == 0  # the same players again, on other episodes
+    again = tmp_path / "eval_seed950000"
     assert sorted(p.name for p in again.iterdir()) == sorted(p.name for p in (tmp_path / "eval").iterdir())
-    assert all(json.loads(p.read_text())["eval_seed"] == 123 for p in again.iterdir())
-    assert "seeded from 123" in (tmp_path / "summary_eval123.md").read_text()
+    assert all(json.loads(p.read_text())["eval_seed"] == 950000 for p in again.iterdir())
+    assert "seeded from 950000" in (tmp_path / "summary_eval950000.md").read_text()
     assert {p: p.stat().st_mtime_ns for p in written} == written  # nothing trained or evaluated again in place

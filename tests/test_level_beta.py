@@ -159,8 +159,12 @@ def test_a_guide_tables_level_reaches_every_guided_step() -> None:
 
     bare = IOBCPPO("MlpPolicy", make_vec_env(GuidedIdentityEnv, n_envs=2, seed=0), iobc_level_beta={1: 0.0},
                    **_kwargs(IOBCPPO))  # fmt: skip
-    with pytest.warns(UserWarning, match="without a level in info\\['level'\\]"):
+    with pytest.warns(UserWarning, match="without a level in info\\['level'\\].*so they take iobc_beta\\. "):
         bare.learn(64)
+    balanced = IOBCPPO("MlpPolicy", make_vec_env(GuidedIdentityEnv, n_envs=2, seed=0), iobc_level_balance=True,
+                       **_kwargs(IOBCPPO))  # fmt: skip
+    with pytest.warns(UserWarning, match=r"iobc_level_balance is set, .*so they count as one level in the balance\. "):
+        balanced.learn(64)
 
 
 def test_the_no_guide_warning_names_the_table_that_asked_for_guides() -> None:
@@ -213,10 +217,8 @@ def test_feed_forward_gradient_is_the_parents_plus_each_steps_beta_times_its_own
     batch = total if cls is IOBCA2C else model.batch_size
     levels = flat.guide_levels.swapaxes(0, 1).reshape(-1)  # the buffer's (env, step) order
     betas_np = np.select([levels == 1, levels == 2], [0.7, 0.2], 0.9)
-    if balance:  # level 1 (the most frequent after the draw below) loses weight, the rarest gains it
-        guided_rows = flat.has_guide.reshape(-1) > 0
-        betas_np = betas_np * _balance(levels, guided_rows)
-        assert np.isclose(betas_np[guided_rows & (levels == 1)].sum() / 0.7, guided_rows.sum() / 3)
+    if balance:  # level 1 (the most frequent, drawn above) loses weight, level 3 (the rarest) gains it
+        betas_np = betas_np * _balance(levels, flat.has_guide.reshape(-1) > 0)
     betas = th.as_tensor(betas_np, dtype=th.float32)
     assert len(gb) == total // batch >= 1
     for k in range(len(gb)):
@@ -354,6 +356,8 @@ def test_the_level_balance_is_a_bool_saved_with_the_model(tmp_path) -> None:
     model.save(tmp_path / "m.zip")
     for loaded in (safe_load(tmp_path / "m.zip", env=env, algorithm=IOBCPPO), IOBCPPO.load(tmp_path / "m.zip", env=env)):
         assert loaded.iobc_level_balance is True and loaded._per_step_betas()
+    with pytest.raises(TypeError, match="iobc_level_balance must be True or False, got 'no'"):
+        IOBCPPO.load(tmp_path / "m.zip", env=env, iobc_level_balance="no")  # load's kwargs skip __init__
 
 
 # ---------------------------------------------------------------------------------------------- save / load

@@ -28,7 +28,7 @@ The choice, and why it is exact:
 * With a per-level table (``iobc_level_beta``) the term is ``mean_i(β_i · -log π(a_guide_i|s_i))``, each step's β
   from its level (stored with its guide), joined with gradient 1 instead of β. With ``iobc_level_balance`` each β_i
   is also scaled by ``G / (L · g_l)`` (``G`` guided steps in the rollout, ``g_l`` of them on step i's level ``l``, ``L``
-  levels among them), so every level played holds an equal share of the term however rarely it is played.
+  levels among them), so every level played has an equal weight (before its β) however rarely it is played.
 
 Why not an optimizer step pre-hook: it runs after the parent's ``clip_grad_norm_``, so the BC gradient would
 escape clipping; why not an extra ``backward`` before ``zero_grad``: the parent zeroes gradients after computing
@@ -92,8 +92,12 @@ class IOBCMixin:
         ``(1/L) Σ_l β_l · mean_{i on l}(-log π(a_guide_i|s_i))`` over the ``L`` levels the rollout's guided steps
         came from, instead of the mean over all guided steps (where a level with 2 % of the steps has 2 % of the
         term). Each guided step's β is scaled by ``G / (L · g_l)`` before the update, so a minibatch's mean is that
-        per-level mean in expectation (exactly, for a minibatch of the whole rollout) and the term keeps its scale
-        (the weights average 1). Steps without a level form one group. Default ``False``: the paper's mean.
+        per-level mean in expectation (exactly, for a minibatch of the whole rollout whose guides the masks allow) and
+        the term keeps its scale (the weights average 1). Counted per rollout: steps without a level form one group,
+        a level whose β is 0 still counts among the ``L``, a guide the masks forbid still counts in ``g_l`` (and is
+        left out of the mean), and in a data-parallel run each rank counts its own rollout. Recurrent minibatches are
+        runs of one env's steps, so a rare level's weight can fall on few minibatches. Default ``False``: the
+        paper's mean.
     :param demonstrations: recorded episodes (:class:`~sb3_iobc.common.demonstrations.Demonstrations`) whose actions
         are cloned beside the guide's, or ``None``. Checked against the env's spaces here; not saved with the model
         (pass it to ``load`` again, or call :meth:`set_demonstrations`).
@@ -188,6 +192,10 @@ class IOBCMixin:
     def _setup_model(self) -> None:
         # A loaded model's table comes from its JSON (levels as strings): checked and made integer here, once.
         self.iobc_level_beta = check_level_beta(getattr(self, "iobc_level_beta", None))
+        balance = getattr(self, "iobc_level_balance", False)  # load(..., iobc_level_balance=...) skips __init__
+        if not isinstance(balance, bool | np.bool_):
+            raise TypeError(f"iobc_level_balance must be True or False, got {balance!r}")
+        self.iobc_level_balance = bool(balance)
         super()._setup_model()  # type: ignore[misc]
 
     def _setup_learn(
@@ -284,13 +292,15 @@ class IOBCMixin:
             self._level_arrival_checked = True
             unnamed = int(((buffer.has_guide > 0) & (buffer.guide_levels == 0)).sum())
             if unnamed:
-                asked = " and ".join(
-                    name for name, on in (("iobc_level_beta", bool(self._level_beta())), ("iobc_level_balance", balance)) if on
+                table = bool(self._level_beta())
+                asked = " and ".join(n for n, on in (("iobc_level_beta", table), ("iobc_level_balance", balance)) if on)
+                effect = " and ".join(
+                    e for e, on in (("take iobc_beta", table), ("count as one level in the balance", balance)) if on
                 )
                 warnings.warn(
-                    f"{type(self).__name__}: {asked} is set, but {unnamed} guided steps of this rollout came "
-                    f"without a level in info[{self.guide_level_key!r}] (reset infos included), so they take iobc_beta "
-                    "and count as one level. "
+                    f"{type(self).__name__}: {asked} {'are' if table and balance else 'is'} set, but {unnamed} guided "
+                    f"steps of this rollout came without a level in info[{self.guide_level_key!r}] (reset infos "
+                    f"included), so they {effect}. "
                     "Put the level in every info that carries a guide (sb3_iobc.GuideWrapper with a guide table does) "
                     "or pass the env's key as guide_level_key.",
                     stacklevel=3,

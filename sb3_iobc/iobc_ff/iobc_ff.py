@@ -35,6 +35,8 @@ class IOBCPPO(FeedForwardIOBCMixin, PPO):
         ``iobc_beta=0`` trains exactly like PPO (and never evaluates the guide's log-probability).
     :param guide_key: the info key that carries the guide's action for the observation returned with it
     :param iobc_level_beta: per-level β and ``guide_level_key`` its info key (see :class:`~sb3_iobc.common.iobc.IOBCMixin`)
+    :param iobc_level_balance: every level of the rollout's guided steps weighed equally (before its β) in the
+        cloning term (see :class:`~sb3_iobc.common.iobc.IOBCMixin`)
     :param demonstrations: recorded episodes cloned beside the guide
         (:class:`~sb3_iobc.common.demonstrations.Demonstrations`, one random step per row; not saved with the model),
         and ``demo_beta``, ``demo_beta_schedule``, ``demo_beta_decay_steps``, ``demo_beta_final``,
@@ -60,6 +62,8 @@ class IOBCMaskablePPO(FeedForwardIOBCMixin, MaskablePPO):
         ``iobc_beta=0`` trains exactly like MaskablePPO (and never evaluates the guide's log-probability).
     :param guide_key: the info key that carries the guide's action for the observation returned with it
     :param iobc_level_beta: per-level β and ``guide_level_key`` its info key (see :class:`~sb3_iobc.common.iobc.IOBCMixin`)
+    :param iobc_level_balance: every level of the rollout's guided steps weighed equally (before its β) in the
+        cloning term (see :class:`~sb3_iobc.common.iobc.IOBCMixin`)
 
     The guide's log-probability is taken under the same action masks as the agent's (those of the step, stored in
     the buffer): a guide action the masks forbid is not used and is counted in ``iobc/invalid_guide_actions``.
@@ -85,6 +89,8 @@ class IOBCA2C(FeedForwardIOBCMixin, A2C):
         ``iobc_beta=0`` trains exactly like A2C (and never evaluates the guide's log-probability).
     :param guide_key: the info key that carries the guide's action for the observation returned with it
     :param iobc_level_beta: per-level β and ``guide_level_key`` its info key (see :class:`~sb3_iobc.common.iobc.IOBCMixin`)
+    :param iobc_level_balance: every level of the rollout's guided steps weighed equally (before its β) in the
+        cloning term (see :class:`~sb3_iobc.common.iobc.IOBCMixin`)
     :param demonstrations: recorded episodes cloned beside the guide
         (:class:`~sb3_iobc.common.demonstrations.Demonstrations`, one random step per row; not saved with the model),
         and ``demo_beta``, ``demo_beta_schedule``, ``demo_beta_decay_steps``, ``demo_beta_final``,

@@ -51,8 +51,8 @@ class IOBCRecurrentPPO(IOBCMixin, RecurrentPPO):
     :param iobc_level_beta: per-level β ``{level: β}`` for the guided steps of those levels (``info[guide_level_key]``),
         ``iobc_beta`` for the others; set before every update by ``BetaScheduleCallback(per_level=True)``
     :param guide_level_key: the info key of an observation's level
-    :param iobc_level_balance: ``True``: every level the rollout's guided steps came from holds an equal share of the
-        behavior-cloning term, however rarely it is played (see :class:`~sb3_iobc.common.iobc.IOBCMixin`)
+    :param iobc_level_balance: ``True``: every level the rollout's guided steps came from has an equal weight (before
+        its β) in the behavior-cloning term, however rarely it is played (see :class:`~sb3_iobc.common.iobc.IOBCMixin`)
     :param demonstrations: recorded episodes cloned beside the guide
         (:class:`~sb3_iobc.common.demonstrations.Demonstrations`; not saved with the model), and ``demo_beta``,
         ``demo_beta_schedule``, ``demo_beta_decay_steps``, ``demo_beta_final``, ``demo_batch_size``,
