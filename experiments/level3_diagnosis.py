@@ -59,24 +59,30 @@ def level3_share(max_level: int) -> float:
     return LEVEL / sum(range(1, max_level + 1)) if max_level >= LEVEL else 0.0
 
 
+def level3_beta(row: dict[str, Any]) -> float:
+    """The β of level 3's guided steps at a row: its per-level entry where the run had a per-level table
+    (``level_beta``, e.g. ``consistent_reversible_20k``), else the run's β."""
+    return float((row.get("level_beta") or {}).get(str(LEVEL), row.get("beta", 0.0)))
+
+
 def phases(run: dict[str, Any]) -> dict[str, Any]:
     """Level 3's windowed win rate per phase of one run, its peak and final value, and where β and level 4 came."""
     rows = [r for r in run["rows"] if str(LEVEL) in r["win_rates"]]
     out: dict[str, Any] = {"variant": run["variant"], "seed": run["seed"], "timesteps": run["timesteps"]}
     groups: dict[str, list[float]] = {"beta>=1": [], "0<beta<1": [], "beta=0,L3 top": [], "L4+ open": []}
     for r in rows:
-        rate, beta = r["win_rates"][str(LEVEL)], r.get("beta", 0.0)
+        rate, beta = r["win_rates"][str(LEVEL)], level3_beta(r)
         key = "L4+ open" if r["max_level"] > LEVEL else "beta>=1" if beta >= 1 else "0<beta<1" if beta > 0 else "beta=0,L3 top"
         groups[key].append(rate)
     out["phases"] = {k: (float(np.mean(v)) if v else None, len(v)) for k, v in groups.items()}
     if rows:
         peak = max(rows, key=lambda r: r["win_rates"][str(LEVEL)])
-        out["peak"], out["peak_step"], out["peak_beta"] = peak["win_rates"][str(LEVEL)], peak["steps"], peak.get("beta", 0.0)
+        out["peak"], out["peak_step"], out["peak_beta"] = peak["win_rates"][str(LEVEL)], peak["steps"], level3_beta(peak)
         out["final"] = rows[-1]["win_rates"][str(LEVEL)]
         late = [r["win_rates"][str(LEVEL)] for r in rows if r["steps"] >= 2 / 3 * run["timesteps"]]
         out["last_third"] = float(np.mean(late)) if late else None
-    beta0 = next((r["steps"] for r in run["rows"] if r.get("beta", 0.0) == 0.0), None)
-    out["beta0_step"] = beta0 if any(r.get("beta", 0.0) > 0 for r in run["rows"]) else None
+    beta0 = next((r["steps"] for r in run["rows"] if level3_beta(r) == 0.0), None)
+    out["beta0_step"] = beta0 if any(level3_beta(r) > 0 for r in run["rows"]) else None
     out["level3_at"] = run["rows"][-1]["reached_at"].get(str(LEVEL))
     out["level4_at"] = run["rows"][-1]["reached_at"].get(str(LEVEL + 1))
     return out
@@ -133,7 +139,7 @@ def _plot_folder(folder: Path, runs: list[dict[str, Any]], out: Path) -> None:
             color = colors[k % len(colors)]
             l3 = [(r["steps"], r["win_rates"][str(LEVEL)]) for r in rows if str(LEVEL) in r["win_rates"]]
             ax.plot([s for s, _ in l3], [w for _, w in l3], color=color, lw=1.2, label=f"s{run['seed']} L3 win rate")
-            twin.plot([r["steps"] for r in rows], [r.get("beta", 0.0) / 2 for r in rows], color=color, ls="--", lw=0.8)
+            twin.plot([r["steps"] for r in rows], [level3_beta(r) / 2 for r in rows], color=color, ls="--", lw=0.8)
             twin.plot([r["steps"] for r in rows], [level3_share(r["max_level"]) for r in rows], color=color, ls=":", lw=1)
             at4 = rows[-1]["reached_at"].get(str(LEVEL + 1))
             if at4 is not None:
