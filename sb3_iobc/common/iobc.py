@@ -575,8 +575,7 @@ class FeedForwardIOBCMixin(IOBCMixin):
     ) -> Callable[..., tuple[th.Tensor, th.Tensor, th.Tensor | None]]:
         """``policy.evaluate_actions`` whose ``log_prob`` also carries the gradient of β·bc (and β_demo·demo_bc) on
         this minibatch; ``per_level`` (a table or the level balance): of ``mean(β_i · -log π(a_guide_i|s_i))`` with
-        each row's own β
-        (:meth:`_prepare_guide_betas`) instead."""
+        each row's own β (:meth:`_prepare_guide_betas`) instead."""
         policy = self.policy
         buffer = self.rollout_buffer
         discrete = isinstance(self.action_space, spaces.Discrete)
