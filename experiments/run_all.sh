@@ -208,6 +208,7 @@ $PY experiments/level3_diagnosis.py curves experiments/out/start3_160k --out exp
 # baseline passes level 3 in most seeds (160 k), seeds 0-2 first, then 3-4 (resumable: finished runs are kept)
 $PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long \
   --initial-levels 3 --checkpoint-every 10000 --out experiments/out/start3_160k_fig5
+$PY experiments/report.py experiments/out/start3_160k_fig5 > experiments/out/start3_160k_fig5/tables.md
 # Issue #22 §3: the reversible floor run again with each level's equal share of the cloning term (--level-balance),
 # the same seed-1 experts and their evaluations
 O=experiments/out/distill_per_level_floor_consistent_e1_rev_bal; mkdir -p $O/experts $O/eval
