@@ -206,7 +206,7 @@ $PY experiments/report.py --claims experiments/out/start3_160k >> experiments/ou
 $PY experiments/level3_diagnosis.py curves experiments/out/start3_160k --out experiments/out/start3_160k
 # Issue #21 §2: Fig. 5 (β = 2 decayed over 0.25 vs 0.75 of the budget) at the budget where the 3-level start's
 # baseline passes level 3 in most seeds (160 k), seeds 0-2 first, then 3-4 (resumable: finished runs are kept)
-$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long \
+$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 --workers 2 --variants decay_short decay_long \
   --initial-levels 3 --checkpoint-every 10000 --out experiments/out/start3_160k_fig5
 $PY experiments/report.py experiments/out/start3_160k_fig5 > experiments/out/start3_160k_fig5/tables.md
 # Issue #22 §3: the reversible floor run again with each level's equal share of the cloning term (--level-balance),
