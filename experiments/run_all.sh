@@ -205,10 +205,13 @@ $PY experiments/report.py --level3 experiments/out/start3_160k > experiments/out
 $PY experiments/report.py --claims experiments/out/start3_160k >> experiments/out/start3_160k/tables.md
 $PY experiments/level3_diagnosis.py curves experiments/out/start3_160k --out experiments/out/start3_160k
 # Issue #21 §2: Fig. 5 (β = 2 decayed over 0.25 vs 0.75 of the budget) at the budget where the 3-level start's
-# baseline passes level 3 in most seeds (160 k), seeds 0-2 first, then 3-4 (resumable: finished runs are kept)
-$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 --workers 2 --variants decay_short decay_long \
+# baseline passes level 3 in most seeds (160 k), 5 seeds (resumable: finished runs are kept); the intervals and the
+# Fig. 9 measure beside the baseline of the same start and budget
+$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants decay_short decay_long \
   --initial-levels 3 --checkpoint-every 10000 --out experiments/out/start3_160k_fig5
 $PY experiments/report.py experiments/out/start3_160k_fig5 > experiments/out/start3_160k_fig5/tables.md
+$PY experiments/report.py --claims experiments/out/start3_160k experiments/out/start3_160k_fig5 \
+  >> experiments/out/start3_160k_fig5/tables.md
 # Issue #22 §3: the reversible floor run again with each level's equal share of the cloning term (--level-balance),
 # the same seed-1 experts and their evaluations
 O=experiments/out/distill_per_level_floor_consistent_e1_rev_bal; mkdir -p $O/experts $O/eval
