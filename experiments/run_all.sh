@@ -224,3 +224,26 @@ $PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-st
 $PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
   --reversible --level-balance --final-beta 0.25 --level3-guide consistent_flanking --seeds 0 1 2 3 --episodes 500 \
   --sampled-only --workers 2 --expert-seed 1 --eval-seed 950000 --out $O
+# Issue #22 §3, the two fixes the last run named: a larger level-2 share of the episodes (from level 1's), then level
+# 2's floor at 1.0; the seed-1 experts trained again here (their evaluations equal the recorded ones), the rule
+# guides' evaluations copied
+O=experiments/out/distill_e1_rev_bal_l2share; mkdir -p $O/eval $O/eval_seed950000
+cp experiments/out/distill_per_level_floor_consistent_e1_rev/eval/rule_* $O/eval/
+cp experiments/out/distill_per_level_floor_consistent_e1_rev_bal/eval_seed950000/rule_* $O/eval_seed950000/
+$PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
+  --reversible --level-balance --final-beta 0.25 --level3-guide consistent_flanking --seeds 0 1 2 3 --episodes 500 \
+  --sampled-only --workers 2 --expert-seed 1 --level-probs 0.05 0.15 0.3 0.25 0.25 --out $O
+O2=experiments/out/distill_e1_rev_bal_l2floor; mkdir -p $O2/experts $O2/eval $O2/eval_seed950000
+cp $O/experts/* $O2/experts/ && cp $O/eval/{expert,rule}_* $O2/eval/
+cp experiments/out/distill_per_level_floor_consistent_e1_rev_bal/eval_seed950000/{expert,rule}_* $O2/eval_seed950000/
+for ES in 900000 950000; do
+  $PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
+    --reversible --level-balance --final-beta 0.25 --level-final-beta 2=1.0 --level3-guide consistent_flanking \
+    --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 --expert-seed 1 --eval-seed $ES --out $O2
+done
+# Issue #21 §2: Fig. 6 (β = 4 vs β = 1, both decayed over a quarter of the budget) at the same start and budget
+$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants beta_high beta_low \
+  --initial-levels 3 --checkpoint-every 10000 --out experiments/out/start3_160k_fig6
+$PY experiments/report.py experiments/out/start3_160k_fig6 > experiments/out/start3_160k_fig6/tables.md
+$PY experiments/report.py --claims experiments/out/start3_160k experiments/out/start3_160k_fig6 \
+  >> experiments/out/start3_160k_fig6/tables.md
