@@ -76,6 +76,13 @@ def info_level(value: Any) -> int:
     return level if level >= 1 else 0
 
 
+def _checked_level_balance(value: Any) -> bool:
+    """``iobc_level_balance`` as a bool, or a TypeError (a YAML "false" string would be truthy)."""
+    if not isinstance(value, bool | np.bool_):
+        raise TypeError(f"iobc_level_balance must be True or False, got {value!r}")
+    return bool(value)
+
+
 class IOBCMixin:
     """The guide channel and the ``iobc/*`` records, mixed in before an SB3 on-policy algorithm.
 
@@ -158,8 +165,7 @@ class IOBCMixin:
                 f"demo_beta_schedule={demo_beta_schedule!r} needs demo_beta_decay_steps, a positive number of environment "
                 f"steps, got {demo_beta_decay_steps!r}"
             )
-        if not isinstance(iobc_level_balance, bool | np.bool_):  # a YAML "false" string would be truthy
-            raise TypeError(f"iobc_level_balance must be True or False, got {iobc_level_balance!r}")
+        iobc_level_balance = _checked_level_balance(iobc_level_balance)
         for name, size in (("demo_batch_size", demo_batch_size), ("demo_sequence_length", demo_sequence_length)):
             if size is not None and (isinstance(size, bool) or int(size) <= 0):
                 raise ValueError(f"{name} must be None or a positive number of steps, got {size!r}")
@@ -168,7 +174,7 @@ class IOBCMixin:
         self.guide_key = guide_key
         self.iobc_level_beta = check_level_beta(iobc_level_beta)
         self.guide_level_key = guide_level_key
-        self.iobc_level_balance = bool(iobc_level_balance)
+        self.iobc_level_balance = iobc_level_balance
         self.demo_beta = float(demo_beta)
         self.demo_beta_initial = float(demo_beta)
         self.demo_beta_schedule = demo_beta_schedule
@@ -192,10 +198,8 @@ class IOBCMixin:
     def _setup_model(self) -> None:
         # A loaded model's table comes from its JSON (levels as strings): checked and made integer here, once.
         self.iobc_level_beta = check_level_beta(getattr(self, "iobc_level_beta", None))
-        balance = getattr(self, "iobc_level_balance", False)  # load(..., iobc_level_balance=...) skips __init__
-        if not isinstance(balance, bool | np.bool_):
-            raise TypeError(f"iobc_level_balance must be True or False, got {balance!r}")
-        self.iobc_level_balance = bool(balance)
+        # load(..., iobc_level_balance=...) skips __init__: checked again here
+        self.iobc_level_balance = _checked_level_balance(getattr(self, "iobc_level_balance", False))
         super()._setup_model()  # type: ignore[misc]
 
     def _setup_learn(
