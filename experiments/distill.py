@@ -161,6 +161,7 @@ def distill(
     reversible: bool = False,
     checkpoint_every: int | None = None,
     level_balance: bool = False,
+    final_lr: float | None = None,
 ) -> str:
     """The distilled agent of one seed, guided by the table; writes ``distilled/seed{seed}.zip`` and its JSON.
 
@@ -175,7 +176,10 @@ def distill(
     (``BetaScheduleCallback(reversible=True)``). ``checkpoint_every``: also save the student every that many steps
     (summed over envs) under ``distilled/seed{seed}_checkpoints/`` (the run is the same: saving draws nothing).
     ``level_balance``: every level the rollout played holds an equal share of the cloning term
-    (``IOBCRecurrentPPO(iobc_level_balance=True)``) instead of its share of the steps.
+    (``IOBCRecurrentPPO(iobc_level_balance=True)``) instead of its share of the steps. ``final_lr``: the student's
+    learning rate falls linearly from the config's to this over its budget (SB3's ``LinearSchedule``, rl-zoo's
+    ``lin_``), so that its last updates are small and the saved policy is not one point of an oscillation; default:
+    the config's constant rate.
 
     ``deadline`` (Unix seconds): stop there if the budget is not spent yet (the JSON records the steps made)."""
     _threads()
@@ -191,6 +195,11 @@ def distill(
     experts = {lv: str(Path(out) / "experts" / f"level{lv}.zip") for lv in EXPERT_LEVELS}
     table: dict[int, str] = {**RULE_GUIDES, 3: level3_guide, **experts}
     hp = zoo_hyperparameters()
+    lr = float(hp["learning_rate"])
+    if final_lr is not None:
+        from stable_baselines3.common.utils import LinearSchedule
+
+        hp["learning_rate"] = LinearSchedule(start=lr, end=final_lr, end_fraction=1.0)
     probs = list(level_probs) + [0.0] * (12 - len(level_probs))
     env = make_vec_env(
         "ReLeGSim-Small-v0",
@@ -240,6 +249,7 @@ def distill(
                                            "level_matched_steps": level_matched, "reversible": reversible,
                                            "final_level_beta": {str(k): v for k, v in (model._level_beta()).items()},
                                            "level_balance": level_balance, "greedy_experts": greedy_experts,
+                                           "learning_rate": lr, "final_learning_rate": final_lr,
                                            "stopped_at_deadline": bool(stop.stopped_early),
                                            "final_beta": float(model.iobc_beta),
                                            "guide_stats": stats})  # fmt: skip
@@ -474,6 +484,8 @@ def _checked(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[
         )
     if args.distill_steps >= args.expert_steps * len(EXPERT_LEVELS):
         parser.error("--distill-steps must be smaller than the experts' budget together (the point of the experiment)")
+    if args.final_lr is not None and not 0 <= args.final_lr <= 1:
+        parser.error(f"--final-lr is a learning rate in [0, 1], got {args.final_lr}")
     if args.eval_seed < 100_000:
         parser.error(f"--eval-seed must be at least 100000 (apart from the training seeds), got {args.eval_seed}")
     untrained = [s for s in args.seeds if not (out / "distilled" / f"seed{s}.zip").exists()]
@@ -525,6 +537,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--level-balance", action="store_true",
                         help="each level the rollout played holds an equal share of the cloning term, not its share "
                              "of the steps (IOBCRecurrentPPO(iobc_level_balance=True))")  # fmt: skip
+    parser.add_argument("--final-lr", type=float, default=None, metavar="LR",
+                        help="the student's learning rate falls linearly from the config's to LR over its budget "
+                             "(default: the config's, constant)")  # fmt: skip
     parser.add_argument("--eval-seed", type=int, default=EVAL_SEED,
                         help="first seed of the evaluation episodes (default %(default)s); another value evaluates "
                              "every player again on other episodes, into eval_seed<N>/ and summary_eval<N>.md")  # fmt: skip
@@ -550,7 +565,7 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"--adaptive needs every expert's win rate in (0, 1], got {rates}")
         return [(distill, (s, args.distill_steps, args.level_probs, args.out, args.greedy_experts, deadline,
                            args.level3_guide, args.final_beta, args.decay_steps, rates, args.per_level, level_floors,
-                           args.reversible, args.checkpoint_every, args.level_balance))
+                           args.reversible, args.checkpoint_every, args.level_balance, args.final_lr))
                 for s in pending]  # fmt: skip
 
     phases: list[tuple[str, Callable[[], list[tuple[Callable[..., str], tuple[Any, ...]]]]]] = [

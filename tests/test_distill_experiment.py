@@ -25,6 +25,7 @@ distill = pytest.importorskip("distill", reason="experiments/distill.py")  # the
         (["--decay-steps", "0"], "--decay-steps must be at least 1, got 0"),
         (["--adaptive"], "--adaptive paces β by the experts' win rates in the mode they guide in"),
         (["--expert-steps", "100", "--distill-steps", "200"], "--distill-steps must be smaller than the experts'"),
+        (["--final-lr", "-0.001"], "--final-lr is a learning rate in [0, 1], got -0.001"),
         (["--eval-seed", "123"], "--eval-seed must be at least 100000 (apart from the training seeds), got 123"),
         (["--eval-seed", "950000"], "--eval-seed evaluates trained students again, but seeds [0, 1] have no student"),
     ],
@@ -38,12 +39,23 @@ def test_bad_arguments_are_refused_by_name(args: list[str], message: str, capsys
 def test_every_phase_at_a_tiny_budget_then_nothing_to_redo(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["--expert-steps", "256", "--distill-steps", "256", "--seeds", "0", "--episodes", "2", "--sampled-only",
             "--adaptive", "--per-level", "--reversible", "--level-balance", "--final-beta", "0.25", "--decay-steps",
-            "128", "--workers", "1", "--out", str(tmp_path)]  # fmt: skip
+            "128", "--final-lr", "0", "--workers", "1", "--out", str(tmp_path)]  # fmt: skip
     assert distill.main(argv) == 0
     record = json.loads((tmp_path / "distilled" / "seed0.json").read_text())
     assert record["steps"] >= 256 and record["level_balance"] is True and record["reversible"] is True
     assert record["per_level"] is True and record["beta_schedule"] == "adaptive" and record["beta_decayed_to"] == 0.25
     assert set(record["guide_win_rates"]) == {"1", "2", "3", "4", "5"}  # the experts' and guides' measured rates
+    assert record["learning_rate"] == 1e-3 and record["final_learning_rate"] == 0.0
+    from sb3_iobc.common.safe_load import safe_load
+
+    space = distill._level_env(1)
+    student = safe_load(
+        tmp_path / "distilled" / "seed0.zip",
+        observation_space=space.observation_space,
+        action_space=space.action_space,
+        device="cpu",
+    )  # the schedule saved and read back by value
+    assert [student.lr_schedule(p) for p in (1.0, 0.5, 0.0)] == pytest.approx([1e-3, 5e-4, 0.0])
     with zipfile.ZipFile(tmp_path / "distilled" / "seed0.zip") as saved:  # the student itself, not only its record
         data = json.loads(saved.read("data"))
     assert data["iobc_level_balance"] is True and set(data["iobc_level_beta"]) == {"1", "2", "3", "4", "5"}
