@@ -241,6 +241,15 @@ for ES in 900000 950000; do
     --reversible --level-balance --final-beta 0.25 --level-final-beta 2=1.0 --level3-guide consistent_flanking \
     --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 --expert-seed 1 --eval-seed $ES --out $O2
 done
+# ... and the level-2 floor run with the student's learning rate annealed from 1e-3 to 0 over its budget (--final-lr 0);
+# the experts and both sets' expert and guide evaluations copied
+O3=experiments/out/distill_e1_rev_bal_l2floor_lr0; mkdir -p $O3/experts $O3/eval $O3/eval_seed950000
+cp $O2/experts/* $O3/experts/ && cp $O2/eval/{expert,rule}_* $O3/eval/ && cp $O2/eval_seed950000/{expert,rule}_* $O3/eval_seed950000/
+for ES in 900000 950000; do
+  $PY experiments/distill.py --expert-steps 40000 --distill-steps 40000 --decay-steps 10000 --adaptive --per-level \
+    --reversible --level-balance --final-beta 0.25 --level-final-beta 2=1.0 --level3-guide consistent_flanking \
+    --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 --expert-seed 1 --final-lr 0 --eval-seed $ES --out $O3
+done
 # Issue #21 §2: Fig. 6 (β = 4 vs β = 1, both decayed over a quarter of the budget) at the same start and budget
 $PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants beta_high beta_low \
   --initial-levels 3 --checkpoint-every 10000 --out experiments/out/start3_160k_fig6
