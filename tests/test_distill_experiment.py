@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from sb3_iobc.common.safe_load import safe_load
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 distill = pytest.importorskip("distill", reason="experiments/distill.py")  # the script, imported as a module
 
@@ -46,8 +48,6 @@ def test_every_phase_at_a_tiny_budget_then_nothing_to_redo(tmp_path: Path, capsy
     assert record["per_level"] is True and record["beta_schedule"] == "adaptive" and record["beta_decayed_to"] == 0.25
     assert set(record["guide_win_rates"]) == {"1", "2", "3", "4", "5"}  # the experts' and guides' measured rates
     assert record["learning_rate"] == 1e-3 and record["final_learning_rate"] == 0.0
-    from sb3_iobc.common.safe_load import safe_load
-
     space = distill._level_env(1)
     student = safe_load(
         tmp_path / "distilled" / "seed0.zip",
