@@ -191,7 +191,9 @@ class BetaScheduleCallback(BaseCallback):
     below the guide, e.g. on a level the curriculum has just opened. With ``reversible=True`` the clock also runs
     backwards (never below 0) over a rollout that ends with the agent *observed* below a guide (a level with at least
     ``min_episodes`` outcomes in its window, under ``match_ratio`` of its guide's rate): β rises again, at the rate it
-    fell, when the agent forgets what it had matched, and a level without enough outcomes still only holds it. The idea
+    fell, when the agent forgets what it had matched, and a level without enough outcomes still only holds it. A
+    reversible clock stops at ``decay_steps``, so β starts rising at the first rollout the agent is seen below, however
+    long it had matched before (an uncapped clock would first run back through every matched step past the decay). The idea
     is that of Jump-Start RL (Uchendu et al., 2023), which hands control from a guide-policy to the learner as the
     learner's measured performance reaches a reference; docs/algorithm.md compares it with the Q-filter of Nair et al.
     (2018). Outcomes are read like the curriculum reads them (``info[level_key]``, ``info[success_key]`` of every
@@ -234,7 +236,7 @@ class BetaScheduleCallback(BaseCallback):
         must outgrow)
     :param reversible: ``adaptive`` only: the matched-step clocks (the all-levels one and, with ``per_level``, each
         level's) run backwards while the agent is observed below the guide, so β rises back toward ``initial_beta``
-        on a level the agent has forgotten
+        on a level the agent has forgotten; they stop at ``decay_steps``, so β rises at the first rollout below
     :param verbose: 1 prints when an adaptive β starts to fall, when it reaches ``final_beta`` and, with
         ``reversible``, when it rises again
     """
@@ -382,6 +384,18 @@ class BetaScheduleCallback(BaseCallback):
             self._check_guide_match()
         self._apply()
 
+    def _moved_clock(self, steps: int, matched: bool, below: bool, elapsed: int) -> int:
+        """A matched-step clock after a rollout of ``elapsed`` env steps: forward while ``matched``; with ``reversible``,
+        back (never below 0) while observed ``below`` a guide, and stopped at ``decay_steps``, where β is final: steps
+        matched past it would have to be run back before β could rise, so a level forgotten after a long hand-over
+        would get no guidance back (a state saved uncapped is capped when it runs back)."""
+        cap = int(self.decay_steps)
+        if matched:
+            return min(cap, steps + elapsed) if self.reversible else steps + elapsed
+        if self.reversible and below:
+            return max(0, min(cap, steps) - elapsed)
+        return steps
+
     def _check_guide_match(self) -> None:
         """Record every rank's episodes of this rollout (by step, then rank, then env: the same order on every rank),
         and advance the matched steps by the rollout's env steps if the agent now matches the guides (with
@@ -400,17 +414,12 @@ class BetaScheduleCallback(BaseCallback):
         elapsed = max(0, now - int(state["checked_at"]))
         verdicts = level_match(windows, self.guide_win_rates, self.match_ratio, self.min_episodes)
         below = {level for level, ok in verdicts.items() if not ok and len(windows.get(level) or ()) >= self.min_episodes}
-        if matched:
-            state["matched_steps"] = int(state["matched_steps"]) + elapsed
-        elif self.reversible and below:  # observed below a guide, not merely unobserved: the clock runs back
-            state["matched_steps"] = max(0, int(state["matched_steps"]) - elapsed)
+        state["matched_steps"] = self._moved_clock(int(state["matched_steps"]), matched, bool(below), elapsed)
         if self.per_level:
             for level, level_matched in verdicts.items():
                 key = str(level)
-                if level_matched:
-                    state["level_matched_steps"][key] = int(state["level_matched_steps"][key]) + elapsed
-                elif self.reversible and level in below:
-                    state["level_matched_steps"][key] = max(0, int(state["level_matched_steps"][key]) - elapsed)
+                steps = int(state["level_matched_steps"][key])
+                state["level_matched_steps"][key] = self._moved_clock(steps, level_matched, level in below, elapsed)
                 self.logger.record(f"iobc/adaptive/matched_steps/level_{level}", int(state["level_matched_steps"][key]))
         state["checked_at"] = now
         self.logger.record("iobc/adaptive/matched", float(matched))

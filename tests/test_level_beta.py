@@ -411,6 +411,29 @@ def test_recurrent_train_uses_the_table() -> None:
     assert not th.allclose(params["table"], params["zero"], atol=1e-3)
 
 
+def test_a_reversible_clock_stops_at_the_decay_so_a_level_lost_after_a_long_hand_over_gets_its_beta_back() -> None:
+    """A reversible clock is held at ``decay_steps`` once β is at its final value: after matching for far longer than
+    the decay, the first rollout observed below a guide raises β (an uncapped clock would first have to run back
+    through every matched step past the decay); a clock saved past it is capped when it runs back. Without
+    ``reversible`` the matched steps keep counting (β is the same: it is at its final value either way)."""
+    cb, plain = _per_level(reversible=True), _per_level()
+    both = [(1, True)] * 10 + [(2, i < 5) for i in range(10)]  # both levels at their guides
+    for clock in (cb, plain):
+        for _ in range(15):  # 1 500 matched steps against a decay of 1 000
+            _rollout(clock, both)
+    assert cb.state["level_matched_steps"] == {"1": 1000, "2": 1000} and cb.state["matched_steps"] == 1000
+    assert plain.state["level_matched_steps"] == {"1": 1500, "2": 1500} and plain.state["matched_steps"] == 1500
+    assert cb.model.iobc_level_beta == plain.model.iobc_level_beta == {1: 0.0, 2: 0.0}
+    lost = [(1, True)] * 10 + [(2, False)] * 20  # level 2 forgotten
+    _rollout(cb, lost)
+    assert cb.state["level_matched_steps"] == {"1": 1000, "2": 900}
+    assert cb.model.iobc_level_beta == {1: 0.0, 2: pytest.approx(0.2)} and cb.model.iobc_beta == pytest.approx(0.2)
+
+    cb.state["level_matched_steps"]["2"] = 5000  # a state saved by the uncapped clock
+    _rollout(cb, lost)
+    assert cb.state["level_matched_steps"]["2"] == 900 and cb.model.iobc_level_beta[2] == pytest.approx(0.2)
+
+
 def test_each_level_decays_to_its_own_floor() -> None:
     """``level_final_beta``: a watched level's β ends at its floor (the others at ``final_beta``), never above the
     initial β; floors for levels that are not watched, or without per_level, are refused by name."""
