@@ -256,3 +256,10 @@ $PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --v
 $PY experiments/report.py experiments/out/start3_160k_fig6 > experiments/out/start3_160k_fig6/tables.md
 $PY experiments/report.py --claims experiments/out/start3_160k experiments/out/start3_160k_fig6 \
   >> experiments/out/start3_160k_fig6/tables.md
+# Issue #21 §2: the 1-level start at 200 k steps (the baseline passes level 3 in every seed), 5 seeds, and its tables;
+# recorded at e91e9d9, with the reversible clock uncapped (from d702752 on the arm's clock stops at decay_steps)
+$PY -m sb3_iobc.app.compare --timesteps 200000 --seeds 0 1 2 3 4 --workers 2 --variants baseline consistent_reversible_20k \
+  --initial-levels 1 --checkpoint-every 10000 --out experiments/out/start1_200k
+{ $PY experiments/report.py --level3 experiments/out/start1_200k; $PY experiments/report.py --claims experiments/out/start1_200k; } \
+  > experiments/out/start1_200k/tables.md
+$PY experiments/level3_diagnosis.py curves experiments/out/start1_200k --out experiments/out/start1_200k
