@@ -263,3 +263,6 @@ $PY -m sb3_iobc.app.compare --timesteps 200000 --seeds 0 1 2 3 4 --workers 2 --v
 { $PY experiments/report.py --level3 experiments/out/start1_200k; $PY experiments/report.py --claims experiments/out/start1_200k; } \
   > experiments/out/start1_200k/tables.md
 $PY experiments/level3_diagnosis.py curves experiments/out/start1_200k --out experiments/out/start1_200k
+# ... and the same arm with the reversible clock capped at decay_steps (d702752; run at 25f1f22), into its own folder
+$PY -m sb3_iobc.app.compare --timesteps 200000 --seeds 0 1 2 3 4 --workers 2 --variants consistent_reversible_20k \
+  --initial-levels 1 --checkpoint-every 10000 --out experiments/out/start1_200k_capped
