@@ -16,6 +16,11 @@ ablations() {
   $PY -m sb3_iobc.app.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
     --checkpoint-every 5000 --out "experiments/out/ablations_spatial_head$1"
 }
+# One compare folder's level-3 tables (report.py --level3 and --claims into tables.md) and level-3 curves. $1: the folder.
+level3_report() {
+  { $PY experiments/report.py --level3 "$1"; $PY experiments/report.py --claims "$1"; } > "$1/tables.md"
+  $PY experiments/level3_diagnosis.py curves "$1" --out "$1"
+}
 # Each folder holds the runs made at the commit in its name (no name: before 6d35bb7). Later commits play different
 # episodes or draw a different random stream, so a folder is reproduced by running this at its commit; at any other
 # commit the same commands give new figures.
@@ -99,9 +104,7 @@ $PY experiments/babyai.py --tasks GoToRedBallGrey KeyCorridorS3R1 --steps 30720 
 $PY -m sb3_iobc.app.compare --timesteps 40000 --seeds 0 1 2 3 4 --workers 2 \
   --variants iobc_consistent adaptive_consistent baseline iobc --checkpoint-every 5000 \
   --out experiments/out/level3_fix
-{ $PY experiments/report.py --level3 experiments/out/level3_fix; $PY experiments/report.py --claims experiments/out/level3_fix; } \
-  > experiments/out/level3_fix/tables.md
-$PY experiments/level3_diagnosis.py curves experiments/out/level3_fix --out experiments/out/level3_fix
+level3_report experiments/out/level3_fix
 # Issue #22 §3: the distillation with beta held at 2 (no hand-over to RL), the experts and their evaluations copied
 # from experiments/out/distill as for distill_40k.
 $PY experiments/distill.py --expert-steps 40000 --distill-steps 20000 --seeds 0 1 2 3 --episodes 100 --workers 2 \
@@ -141,15 +144,11 @@ $PY -m sb3_iobc.app.compare --timesteps 80000 --seeds 0 1 2 3 4 --workers 2 --va
 # ... and the consistent guide with Fig. 5's short decay (beta over a quarter of the budget), the same start and budget
 $PY -m sb3_iobc.app.compare --timesteps 80000 --seeds 0 1 2 3 4 --workers 2 --variants consistent_short \
   --initial-levels 3 --checkpoint-every 5000 --out experiments/out/main_start3
-{ $PY experiments/report.py --level3 experiments/out/main_start3; $PY experiments/report.py --claims experiments/out/main_start3; } \
-  > experiments/out/main_start3/tables.md
-$PY experiments/level3_diagnosis.py curves experiments/out/main_start3 --out experiments/out/main_start3
+level3_report experiments/out/main_start3
 # ... and the same short decay with the guided levels kept at 70 % of the episodes once level 4 opens (the share test)
 $PY -m sb3_iobc.app.compare --timesteps 80000 --seeds 0 1 2 3 4 --workers 2 --variants consistent_short_share \
   --initial-levels 3 --checkpoint-every 5000 --out experiments/out/main_start3
-{ $PY experiments/report.py --level3 experiments/out/main_start3; $PY experiments/report.py --claims experiments/out/main_start3; } \
-  > experiments/out/main_start3/tables.md
-$PY experiments/level3_diagnosis.py curves experiments/out/main_start3 --out experiments/out/main_start3
+level3_report experiments/out/main_start3
 # Issue #22 §3: the per-level hand-over in the distillation (each level's beta falls only while the student matches that
 # level's expert; the experts and their evaluations copied from distill_adaptive:
 # mkdir -p experiments/out/distill_per_level/eval && cp -r experiments/out/distill_adaptive/experts experiments/out/distill_per_level/ &&
@@ -260,9 +259,7 @@ $PY experiments/report.py --claims experiments/out/start3_160k experiments/out/s
 # recorded at e91e9d9, with the reversible clock uncapped (from d702752 on the arm's clock stops at decay_steps)
 $PY -m sb3_iobc.app.compare --timesteps 200000 --seeds 0 1 2 3 4 --workers 2 --variants baseline consistent_reversible_20k \
   --initial-levels 1 --checkpoint-every 10000 --out experiments/out/start1_200k
-{ $PY experiments/report.py --level3 experiments/out/start1_200k; $PY experiments/report.py --claims experiments/out/start1_200k; } \
-  > experiments/out/start1_200k/tables.md
-$PY experiments/level3_diagnosis.py curves experiments/out/start1_200k --out experiments/out/start1_200k
+level3_report experiments/out/start1_200k
 # ... and the same arm with the reversible clock capped at decay_steps (d702752; run at 25f1f22), into its own folder
 $PY -m sb3_iobc.app.compare --timesteps 200000 --seeds 0 1 2 3 4 --workers 2 --variants consistent_reversible_20k \
   --initial-levels 1 --checkpoint-every 10000 --out experiments/out/start1_200k_capped
