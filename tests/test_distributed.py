@@ -102,13 +102,25 @@ def _job(rank: int, folder: Path) -> None:
     resumed: Any = safe_load(folder / "model.zip", env=_env(seed + 1000), seed=seed)
     resumed.learn(WORLD * N_ENVS * N_STEPS, callback=_callbacks(), reset_num_timesteps=False)
     result["resumed"] = _snapshot(resumed)
+    distributed._destroy()  # what the exit does (atexit)
+    result["threads_after_shutdown"] = _native_threads()
     th.save(result, folder / f"rank{rank}.pt")
+
+
+def _native_threads() -> list[str] | None:
+    """The names of this process's threads, C++ ones included (Linux), or ``None`` where they cannot be read."""
+    try:
+        tasks = sorted(os.listdir("/proc/self/task"))
+        return [Path(f"/proc/self/task/{t}/comm").read_text().strip() for t in tasks]
+    except OSError:
+        return None
 
 
 def _rank_main(rank: int, port: int, folder: str) -> None:
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
                       WORLD_SIZE=str(WORLD), LOCAL_WORLD_SIZE=str(WORLD))  # fmt: skip
     th.set_num_threads(1)
+    distributed.init_distributed()  # before any model is built, as sb3-iobc train does
     _job(rank, Path(folder))
 
 
@@ -214,6 +226,17 @@ def test_a_model_saved_on_rank_0_resumes_in_one_process(two_ranks: dict[str, Any
     assert model.num_timesteps == trained["num_timesteps"] + 2 * N_ENVS * N_STEPS  # one process counts its own steps
     assert model.iobc_beta == pytest.approx(beta_at(model.num_timesteps, 2.0, 0.0, DECAY, "linear"))
     assert model.curriculum_state["max_level"] == 2
+
+
+def test_shutting_down_frees_the_process_group(two_ranks: dict[str, Any]) -> None:
+    """After the exit's destroy_process_group no gloo thread is left: the group was built before the first optimizer
+    (which imports torch.distributed.nn, whose defaults would otherwise keep it), so nothing else holds it. A group
+    that outlives it has its threads running while the interpreter shuts down, which aborts a rank now and then."""
+    for rank in two_ranks["ranks"]:
+        threads = rank["threads_after_shutdown"]
+        if threads is None:
+            pytest.skip("no /proc/self/task here")
+        assert not [name for name in threads if "gloo" in name], threads
 
 
 # ---------------------------------------------------------------------------------------------- one process

@@ -20,6 +20,7 @@ ranks resumes in any number. docs/distributed.md has the commands and the rules.
 from __future__ import annotations
 
 import atexit
+import importlib
 import os
 from collections.abc import Iterable
 from typing import Any, overload
@@ -30,6 +31,14 @@ import torch.distributed as dist
 BACKEND_VARIABLE = "SB3_IOBC_DIST_BACKEND"
 """Environment variable that overrides the backend :func:`init_distributed` picks (e.g. ``gloo`` for ranks that
 share one GPU, which NCCL refuses)."""
+
+
+_BIND_BEFORE_THE_GROUP = ("torch.distributed.nn", "torch.distributed.fsdp", "torch.distributed.optim")
+"""Modules imported before the process group is made. Their functions take ``group=dist.group.WORLD`` as a default
+argument, evaluated when the module is imported: imported after ``init_process_group`` (torch.optim imports them on
+the first optimizer, through torch._dynamo), they would hold the group for good, ``destroy_process_group`` could not
+free it, and gloo's threads would still run while the interpreter shuts down, which aborts a rank now and then
+("terminate called without an active exception"). Imported before, their default is ``None``."""
 
 
 def _env_int(name: str, default: int) -> int:
@@ -115,6 +124,8 @@ def init_distributed(backend: str | None = None) -> bool:
         return False
     if th.cuda.is_available():
         th.cuda.set_device(get_local_rank() % th.cuda.device_count())
+    for module in _BIND_BEFORE_THE_GROUP:
+        importlib.import_module(module)
     dist.init_process_group(backend=backend or os.environ.get(BACKEND_VARIABLE) or default_backend())
     # Leaving without destroying the group makes NCCL warn at exit; destroying it is local and waits for no peer.
     atexit.register(_destroy)
