@@ -422,6 +422,28 @@ def test_killed_runs_resume_to_the_same_rows(tmp_path: Path) -> None:
     assert _leftovers(out) == [], why
 
 
+def test_save_models_keeps_each_trained_model_for_evaluate(tmp_path: Path) -> None:
+    """``--save-models``: ``<stem>.zip`` beside the result, the run's final weights and step count; off by default."""
+    import gymnasium as gym
+
+    from sb3_iobc import safe_load
+
+    spec = RunSpec("iobc", 0, 64, ENV, str(tmp_path), checkpoint_every=32, extra=SMALL_HP, initial_levels=2, save_model=True)
+    run_one(spec)
+    files = RunFiles(tmp_path, spec.stem)
+    assert files.model.name == "iobc_s0_start2.zip" and _steps(files.result) == [32, 64]
+    model: Any = safe_load(files.model, env=gym.make(ENV))
+    assert model.num_timesteps == 64 and model.curriculum_state["max_level"] >= 2
+    assert cli(["evaluate", str(files.model), "--env", ENV, "--levels", "1", "--episodes", "1"]) == 0
+    assert run_one(spec) == f"{spec.stem}: done already"
+    without = RunSpec("baseline", 0, 32, ENV, str(tmp_path), extra=SMALL_HP)
+    run_one(without)
+    assert not RunFiles(tmp_path, without.stem).model.exists()
+    asked = RunSpec("baseline", 0, 32, ENV, str(tmp_path), extra=SMALL_HP, save_model=True)
+    assert run_one(asked).endswith("done already, without its model (it finished without --save-models)")
+    assert sorted(p.name for p in tmp_path.glob("*.zip")) == ["iobc_s0_start2.zip"]  # no checkpoint left either
+
+
 # ---------------------------------------------------------------------------------------------- no empty files
 def test_a_run_stopped_before_its_first_rollout_writes_nothing(tmp_path: Path) -> None:
     """Earlier builds looped on learn() and then wrote a result without rows."""

@@ -79,6 +79,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint-every", type=_positive_int, default=10_000,
                         help="env steps between checkpoints (taken at the next rollout boundary)")  # fmt: skip
     parser.add_argument("--summary-only", action="store_true", help="only rebuild the table and plots")
+    parser.add_argument("--save-models", action="store_true",
+                        help="keep each run's trained model, <variant>_s<seed>.zip, for sb3-iobc evaluate")  # fmt: skip
     parser.add_argument("--policy-kwargs", default="{}", metavar="JSON",
                         help='merged into every run\'s policy_kwargs, e.g. \'{"spatial_head": false}\'')  # fmt: skip
     parser.add_argument("--initial-levels", type=int, default=None, metavar="N",
@@ -150,7 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     specs = [
         RunSpec(v, s, args.timesteps, args.env, out, args.checkpoint_every, extra=extra, policy_kwargs=policy_kwargs,
                 env_packages=tuple(args.env_package), trusted_modules=tuple(args.trust_module),
-                initial_levels=args.initial_levels)
+                initial_levels=args.initial_levels, save_model=args.save_models)
         for v in variants
         for s in args.seeds
     ]  # fmt: skip

@@ -85,6 +85,7 @@ class RunSpec:
     :param trusted_modules: modules whose classes the config may name (train's ``--trust-module``)
     :param initial_levels: levels unlocked at the start, over the config's ``CurriculumCallback`` (None: the
         config's; the paper starts with 3, the CPU config with 1)
+    :param save_model: also keep the trained model, ``<stem>.zip`` beside the result (for ``sb3-iobc evaluate``)
     """
 
     variant: str
@@ -99,6 +100,7 @@ class RunSpec:
     env_packages: tuple[str, ...] = ()
     trusted_modules: tuple[str, ...] = ()
     initial_levels: int | None = None
+    save_model: bool = False
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -134,6 +136,11 @@ class RunFiles:
         return self.out / f"{self.stem}.json"
 
     @property
+    def model(self) -> Path:
+        """The trained model, kept with ``save_model``."""
+        return self.out / f"{self.stem}.zip"
+
+    @property
     def checkpoint(self) -> Path:
         return self.out / f"{self.stem}.ckpt.zip"
 
@@ -148,7 +155,7 @@ class RunFiles:
 
     def remove_temporaries(self) -> None:
         """Remove what a killed write left behind (never read: see :mod:`sb3_iobc.app.compare.files`)."""
-        for path in (self.result, self.checkpoint):
+        for path in (self.result, self.checkpoint, self.model):
             temporary_path(path).unlink(missing_ok=True)
 
     def remove_checkpoints(self) -> None:
@@ -552,7 +559,8 @@ def _finished(result: Path) -> bool:
 
 
 def run_one(spec: RunSpec) -> str:
-    """Train one run, resuming from its newest usable checkpoint; writes ``<out>/<variant>_s<seed>.json``.
+    """Train one run, resuming from its newest usable checkpoint; writes ``<out>/<variant>_s<seed>.json`` (and, with
+    ``save_model``, the trained model ``<out>/<variant>_s<seed>.zip``).
 
     :return: a one-line report
     :raise RuntimeError: if the run's callbacks stopped it before its first rollout ended (there is nothing to
@@ -564,6 +572,8 @@ def run_one(spec: RunSpec) -> str:
     files = RunFiles(Path(spec.out), spec.stem)
     if _finished(files.result):
         files.remove_checkpoints()  # left by a kill between writing the result and removing them
+        if spec.save_model and not files.model.exists():
+            return f"{spec.stem}: done already, without its model (it finished without --save-models)"
         return f"{spec.stem}: done already"
     model, callbacks, curriculum = build(spec)
     files.remove_temporaries()
@@ -597,6 +607,9 @@ def run_one(spec: RunSpec) -> str:
         "rows": rows,
     }
     files.out.mkdir(parents=True, exist_ok=True)
+    if spec.save_model:  # before the result: a finished run always has its model
+        with atomic_file(files.model) as f:
+            model.save(f)
     write_text(files.result, json.dumps(payload, default=str))  # an override that is no JSON must not lose the run
     files.remove_checkpoints()
     return f"{spec.stem}: {len(rows)} rollouts in {payload['wall_s']} s{note}"
