@@ -39,8 +39,13 @@ def _at(run: dict[str, Any], share: float, key: str) -> float | None:
 
 
 def _load_runs(folders: list[Path]) -> list[dict[str, Any]]:
-    """The finished compare runs (``<variant>_s<seed>[...].json``) of the folders."""
-    return [json.loads(p.read_text()) for f in folders for p in sorted(f.glob("*_s*.json")) if ".partial" not in p.name]
+    """The finished compare runs (``<variant>_s<seed>[...].json``) of the folders, each with its file as ``_record``."""
+    return [
+        {**json.loads(p.read_text()), "_record": str(p)}
+        for f in folders
+        for p in sorted(f.glob("*_s*.json"))
+        if not p.name.endswith((".partial.json", ".eval.json"))
+    ]
 
 
 def table(folder: Path) -> str:
@@ -136,18 +141,33 @@ def _censored(values: list[float | None], budget: int) -> str:
 
 
 def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
-    """Runs of several folders by arm and seed; an arm recorded at two budgets becomes two arms (``name @ 80 k``)."""
+    """Runs of several folders by arm and seed; an arm recorded at two budgets becomes two arms (``name @ 80 k``),
+    and one that a later folder recorded again too (``name [folder]``: the same arm run again, never merged)."""
     runs = _load_runs(folders)
     budgets: dict[str, set[int]] = {}
     for r in runs:
         budgets.setdefault(r["variant"], set()).add(int(r["timesteps"]))
     arms: dict[str, dict[int, dict[str, Any]]] = {}
+    owner: dict[str, Path] = {}
     for r in runs:
         name = r["variant"] if len(budgets[r["variant"]]) == 1 else f"{r['variant']} @ {int(r['timesteps']) // 1000} k"
         if r.get("initial_levels"):
             name += f" (start {r['initial_levels']})"
+        folder = Path(r["_record"]).parent
+        if owner.setdefault(name, folder) != folder:
+            name += f" [{folder.name}]"
         arms.setdefault(name, {})[int(r["seed"])] = r
     return arms
+
+
+def _evaluated(run: dict[str, Any], level: int = 3) -> dict[str, Any] | None:
+    """The final policy's measurement on ``level`` by experiments/final_eval.py (``<stem>.eval.json``), if any."""
+    path = Path(run["_record"]).with_suffix(".eval.json")
+    if not path.exists():
+        return None
+    recorded = json.loads(path.read_text())
+    result = recorded["results"].get(str(level))
+    return None if result is None else {**result, "stochastic": recorded["stochastic"], "seed": recorded["seed"]}
 
 
 def _budget(group: dict[int, dict[str, Any]]) -> int:
@@ -190,17 +210,20 @@ def _reached(run: dict[str, Any], level: int) -> float | None:
     return None if v is None else float(v)
 
 
-def level3_table(folder: Path, baseline: str = "baseline") -> str:
+def level3_table(folders: Path | list[Path], baseline: str = "baseline") -> str:
     """Issue #21 §1's test: the steps to pass level 3 (level 4 unlocked) and the final level-3 win rate, per arm.
 
     Against ``baseline`` of the same seeds: the ratio of the median steps (≤ 0.5 asked), and per seed whether the
     arm's final level-3 win rate is ≥ ``LEVEL3_KEEP`` and above the baseline's (4 of 5 seeds asked). Medians with a
-    percentile-bootstrap 95 % interval over the seeds; a seed that never passed counts as above the budget.
+    percentile-bootstrap 95 % interval over the seeds; a seed that never passed counts as above the budget. Where
+    experiments/final_eval.py measured the final policies, the same test on those measurements follows.
     """
-    by_arm = _arms([folder])
+    folders = [folders] if isinstance(folders, Path) else folders
+    by_arm = _arms(folders)
     is_base = {a for a, g in by_arm.items() if _variant(g) == baseline}
     if not is_base:
-        raise SystemExit(f"{folder}: no {baseline!r} runs to compare with (arms: {sorted(by_arm)})")
+        where = ", ".join(map(str, folders))
+        raise SystemExit(f"{where}: no {baseline!r} runs to compare with (arms: {sorted(by_arm)})")
 
     def passed(r: dict[str, Any]) -> float | None:
         return _reached(r, 4)
@@ -255,6 +278,50 @@ def level3_table(folder: Path, baseline: str = "baseline") -> str:
                          f"{'never' if passed(r) is None else f'{passed(r):,.0f}'} / "
                          + (f"{final3(r):.2f}" if played else "level 3 never opened"))  # fmt: skip
         out.append(f"| {s} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n" + _evaluated_table(by_arm, is_base, baseline)
+
+
+def _evaluated_table(by_arm: dict[str, dict[int, dict[str, Any]]], is_base: set[str], baseline: str) -> str:
+    """The keep test on the final policies as experiments/final_eval.py measured them (empty if it did not)."""
+    measured = {a: {s: m for s, r in g.items() if (m := _evaluated(r)) is not None} for a, g in by_arm.items()}
+    measured = {a: m for a, m in measured.items() if m}
+    if not measured:
+        return ""
+    first = next(m for group in measured.values() for m in group.values())
+    play = "sampled" if first["stochastic"] else "greedy"
+    out = [f"\nThe final policies played on level 3 (experiments/final_eval.py; {play} actions, episode stream seed "
+           f"{first['seed']}): win rate (wins / episodes) and, against the baseline of the same seed, the difference "
+           "with its 95 % interval (normal approximation):\n",
+           f"| arm | seeds measured | level-3 win rate, median [95 % CI] | seeds ≥ {LEVEL3_KEEP} and above the baseline's "
+           "| above the baseline's by more than the interval |", "|---|---|---|---|---|"]  # fmt: skip
+    rows = []
+    for arm in sorted(measured, key=lambda a: (a in is_base, a)):
+        mine = measured[arm]
+        base_name = None if arm in is_base else _baseline_at_equal_budget(by_arm, arm, baseline)
+        base = measured.get(base_name or "", {})
+        rates = [mine[s]["win_rate"] for s in sorted(mine)]
+        rmed, rlo, rhi = bootstrap_median(rates)
+        cells = []
+        kept, resolved, paired = [], [], 0
+        for s in sorted(mine):
+            m = mine[s]
+            cell = f"{m['win_rate']:.3f} ({m['wins']}/{m['episodes']})"
+            if s in base:
+                b = base[s]
+                paired += 1
+                diff = m["win_rate"] - b["win_rate"]
+                half = 1.96 * float(np.sqrt(sum(x["win_rate"] * (1 - x["win_rate"]) / x["episodes"] for x in (m, b))))
+                cell += f", {diff:+.3f} ± {half:.3f}"
+                if m["win_rate"] >= LEVEL3_KEEP and diff > 0:
+                    kept.append(s)
+                    if diff > half:
+                        resolved.append(s)
+            cells.append(f"s{s}: {cell}")
+        rows.append((arm, cells))
+        keep = "-" if arm in is_base or not base else f"{len(kept)} of {paired} ({', '.join(map(str, kept)) or 'none'})"
+        sure = "-" if arm in is_base or not base else f"{len(resolved)} of {paired}"
+        out.append(f"| {arm} | {', '.join(map(str, sorted(mine)))} | {rmed:.3f} [{rlo:.3f}, {rhi:.3f}] | {keep} | {sure} |")
+    out += ["", "| arm | per seed |", "|---|---|"] + [f"| {arm} | {'; '.join(cells)} |" for arm, cells in rows]
     return "\n".join(out) + "\n"
 
 
@@ -327,10 +394,9 @@ if __name__ == "__main__":
     if args and args[0] == "--claims":
         print(claims_table([Path(a) for a in args[1:]]))
         sys.exit(0)
-    level3 = "--level3" in args
-    for arg in (a for a in args if a != "--level3"):
+    if args and args[0] == "--level3":  # one table over the folders: an arm against the baseline of any of them
+        print(level3_table([Path(a) for a in args[1:]]))
+        sys.exit(0)
+    for arg in args:
         folder = Path(arg)
-        if level3:
-            print(level3_table(folder))
-        else:
-            print(plateau_table(folder) if any(folder.glob("level*.json")) else table(folder))
+        print(plateau_table(folder) if any(folder.glob("level*.json")) else table(folder))

@@ -60,3 +60,66 @@ def test_a_folder_without_a_baseline_is_named(tmp_path: Path) -> None:
     _run(tmp_path, "iobc", 0, {1: 0, 2: 900}, 0.0, start=None)
     with pytest.raises(SystemExit, match="no 'baseline' runs"):
         report.level3_table(tmp_path)
+
+
+def _eval(folder: Path, variant: str, seed: int, wins: int, episodes: int = 400, start: int | None = None) -> None:
+    """What experiments/final_eval.py writes beside a run: its final policy's level-3 counts."""
+    stem = f"{variant}_s{seed}" + (f"_start{start}" if start else "")
+    result = {"episodes": episodes, "wins": wins, "win_rate": wins / episodes, "mean_length": 50.0}
+    record = {"levels": [3], "episodes": episodes, "stochastic": True, "seed": 0, "results": {"3": result}}
+    (folder / f"{stem}.eval.json").write_text(json.dumps(record))
+
+
+def test_an_arm_run_again_in_another_folder_is_its_own_arm(tmp_path: Path) -> None:
+    first, again = tmp_path / "first", tmp_path / "again"
+    for folder in (first, again):
+        folder.mkdir()
+    for seed in range(3):
+        _run(first, "baseline", seed, {1: 0, 2: 0, 3: 0, 4: 40_000}, 0.5, start=3)
+        _run(first, "iobc", seed, {1: 0, 2: 0, 3: 0, 4: 30_000}, 0.4, start=3)
+        _run(again, "iobc", seed, {1: 0, 2: 0, 3: 0, 4: 10_000}, 0.7, start=3)  # the same arm, rerun elsewhere
+    lines = report.level3_table([first, again]).splitlines()
+    rerun = next(line for line in lines if line.startswith("| iobc (start 3) [again] |"))
+    cells = [c.strip() for c in rerun.split("|")[1:-1]]
+    assert cells[3] == "0.25" and cells[5].startswith("3 of 3")  # against first's baseline, never merged with first's iobc
+    original = next(line for line in lines if line.startswith("| iobc (start 3) |"))
+    assert [c.strip() for c in original.split("|")[1:-1]][3] == "0.75"
+    with pytest.raises(SystemExit, match="no 'baseline' runs"):
+        report.level3_table([again])
+
+
+def test_the_final_policies_measured_on_many_episodes_decide_the_keep_test_too(tmp_path: Path) -> None:
+    """The windowed rates say 3 of 3 kept; measured on 400 episodes, seed 1 is below its baseline and seed 2 above
+    it by less than the interval."""
+    for seed in range(3):
+        _run(tmp_path, "baseline", seed, {1: 0, 2: 0, 3: 0, 4: 40_000}, 0.5, start=3)
+        _run(tmp_path, "iobc", seed, {1: 0, 2: 0, 3: 0, 4: 10_000}, 0.7, start=3)
+    for seed, (mine, theirs) in enumerate([(320, 240), (280, 300), (300, 290)]):
+        _eval(tmp_path, "iobc", seed, mine, start=3)
+        _eval(tmp_path, "baseline", seed, theirs, start=3)
+    text = report.level3_table(tmp_path)
+    assert "sampled actions" in text
+    row = next(line for line in text.splitlines() if line.startswith("| iobc (start 3) | 0, 1, 2 | 0.750"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    assert cells[3] == "2 of 3 (0, 2)" and cells[4] == "1 of 3"  # +0.20 is outside ±0.06, +0.025 is not
+    per_seed = next(line for line in text.splitlines() if line.startswith("| iobc (start 3) | s0:"))
+    assert "s0: 0.800 (320/400), +0.200 ± 0.062" in per_seed and "s1: 0.700 (280/400), -0.050" in per_seed
+
+
+def test_final_eval_measures_every_kept_model_once(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sb3_iobc.app.compare import RunSpec, run_one
+
+    final_eval = pytest.importorskip("final_eval", reason="experiments/final_eval.py")
+    hp = {"n_envs": 1, "n_steps": 32, "batch_size": 32, "n_epochs": 1}
+    run_one(RunSpec("iobc", 0, 32, "ReLeGSim-Small-v0", str(tmp_path), extra=hp, save_model=True))
+    run_one(RunSpec("baseline", 0, 32, "ReLeGSim-Small-v0", str(tmp_path), extra=hp))  # no model kept
+    assert final_eval.main([str(tmp_path), "--levels", "1", "3", "--episodes", "3", "--workers", "1"]) == 0
+    out = capsys.readouterr()
+    assert "baseline_s0.json: no model beside it" in out.err and "iobc_s0.zip: level 1 " in out.out
+    record = json.loads((tmp_path / "iobc_s0.eval.json").read_text())
+    assert record["stochastic"] and record["episodes"] == 3 and set(record["results"]) == {"1", "3"}
+    assert all(r["episodes"] == 3 and 0 <= r["wins"] <= 3 for r in record["results"].values())
+    assert final_eval.main([str(tmp_path), "--levels", "1", "3", "--episodes", "3", "--workers", "1"]) == 0
+    assert "iobc_s0.zip: measured already" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        final_eval.main([str(tmp_path), "--episodes", "0"])

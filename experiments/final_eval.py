@@ -1,0 +1,105 @@
+"""The final policies of a compare folder, each played on fixed levels for many episodes (issue #21 §1's keep bar).
+
+The keep bar compares each arm's final level-3 win rate with the baseline's, seed by seed. In the compare records
+that rate is the curriculum's window at the end of the run: 20-50 episodes (a standard error of about 0.06 at 0.8,
+fewer episodes where a promotion restarted the window), while the differences it must tell apart are a few
+hundredths. Here each model that ``sb3-iobc compare --save-models`` kept is played on each asked level for
+``--episodes`` episodes, sampling its actions as in training (``--deterministic`` plays greedily), and the counts go
+to ``<stem>.eval.json`` beside the run's record, where ``experiments/report.py --level3`` reads them. Every model
+plays the same seeded episode stream (``--seed``); a model whose file already holds the same measurement is skipped.
+
+python experiments/final_eval.py experiments/out/start3_160k_models --levels 3 --episodes 400 --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+
+def _settings(args: argparse.Namespace) -> dict[str, Any]:
+    return {"levels": args.levels, "episodes": args.episodes, "stochastic": not args.deterministic, "seed": args.seed}
+
+
+def eval_path(model: Path) -> Path:
+    """``<stem>.eval.json`` for ``<stem>.zip``."""
+    return model.with_suffix(".eval.json")
+
+
+def _done(model: Path, settings: dict[str, Any]) -> bool:
+    try:
+        recorded = json.loads(eval_path(model).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(recorded, dict) and {k: recorded.get(k) for k in settings} == settings
+
+
+def evaluate_one(model_path: str, env_id: str, settings: dict[str, Any], env_packages: tuple[str, ...]) -> str:
+    """Play one saved model on each level; write its counts. :return: a one-line report"""
+    import importlib
+
+    import torch as th
+
+    from sb3_iobc import safe_load
+    from sb3_iobc.app.cli import evaluate_model, make_env
+    from sb3_iobc.app.compare.files import write_text
+
+    for package in env_packages:  # registers its envs in this worker process
+        importlib.import_module(package)
+    th.set_num_threads(1)
+    path = Path(model_path)
+    model: Any = safe_load(path, env=make_env(env_id, {}))
+    model.set_random_seed(settings["seed"])  # the sampled actions too are the same stream on every rerun
+    rows = evaluate_model(model, env_id, {}, settings["levels"], settings["episodes"], not settings["stochastic"],
+                          settings["seed"])  # fmt: skip
+    levels = {}
+    for row in rows:
+        if row["win_rate"] is None:
+            raise SystemExit(f"{env_id}: its episodes report no is_success; there is no win rate to measure")
+        levels[str(row["level"])] = {"episodes": row["episodes"], "wins": round(row["win_rate"] * row["episodes"]),
+                                     "win_rate": row["win_rate"], "mean_length": row["mean_length"]}  # fmt: skip
+    write_text(eval_path(path), json.dumps({**settings, "env_id": env_id, "model": path.name, "results": levels}))
+    return f"{path.name}: " + ", ".join(f"level {k} {v['wins']}/{v['episodes']}" for k, v in levels.items())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("folder", type=Path, help="a compare folder whose runs kept their models (--save-models)")
+    parser.add_argument("--levels", type=int, nargs="+", default=[3])
+    parser.add_argument("--episodes", type=int, default=400)
+    parser.add_argument("--deterministic", action="store_true", help="play greedily (default: sample, as in training)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the episode stream and of the sampled actions")
+    parser.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)))
+    parser.add_argument("--env-package", action="append", default=["relegsim_env"],
+                        help="import this package first (registers its envs; relegsim_env always)")  # fmt: skip
+    args = parser.parse_args(argv)
+    if args.episodes < 1 or args.workers < 1 or any(level < 1 for level in args.levels):
+        parser.error("--episodes, --workers and --levels must be at least 1")
+    jobs = []
+    for record in sorted(args.folder.glob("*_s*.json")):
+        if record.name.endswith(".eval.json"):
+            continue
+        model = record.with_suffix(".zip")
+        if not model.exists():
+            print(f"{record.name}: no model beside it (run compare with --save-models); skipped", file=sys.stderr)
+            continue
+        env_id = json.loads(record.read_text())["env_id"]
+        if _done(model, _settings(args)):
+            print(f"{model.name}: measured already")
+            continue
+        jobs.append((str(model), env_id, _settings(args), tuple(args.env_package)))
+    if not jobs:
+        return 0
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        for line in pool.map(evaluate_one, *zip(*jobs, strict=True)):
+            print(line, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
