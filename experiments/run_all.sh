@@ -260,6 +260,11 @@ $PY experiments/report.py --claims experiments/out/start3_160k experiments/out/s
 $PY -m sb3_iobc.app.compare --timesteps 200000 --seeds 0 1 2 3 4 --workers 2 --variants baseline consistent_reversible_20k \
   --initial-levels 1 --checkpoint-every 10000 --out experiments/out/start1_200k
 level3_report experiments/out/start1_200k
-# ... and the same arm with the reversible clock capped at decay_steps (d702752; run at 25f1f22), into its own folder
+# ... and the same arm with the reversible clock capped at decay_steps (d702752; run at 25f1f22, seed 4 at 4e864fa),
+# into its own folder; its tables against start1_200k's baseline and uncapped arm
 $PY -m sb3_iobc.app.compare --timesteps 200000 --seeds 0 1 2 3 4 --workers 2 --variants consistent_reversible_20k \
   --initial-levels 1 --checkpoint-every 10000 --out experiments/out/start1_200k_capped
+{ $PY experiments/report.py --level3 experiments/out/start1_200k experiments/out/start1_200k_capped
+  $PY experiments/report.py --claims experiments/out/start1_200k experiments/out/start1_200k_capped; } \
+  > experiments/out/start1_200k_capped/tables.md
+$PY experiments/level3_diagnosis.py curves experiments/out/start1_200k_capped --out experiments/out/start1_200k_capped
