@@ -182,27 +182,34 @@ def _variant(group: dict[int, dict[str, Any]]) -> str:
     return str(next(iter(group.values()))["variant"])
 
 
-def _baselines(arms: dict[str, dict[int, dict[str, Any]]], baseline: str) -> dict[Any, str]:
-    """Per curriculum start (``initial_levels``, None: the config's), the ``baseline`` arm with the largest budget (the
-    one that got furthest): the Fig. 9 reference. Arms are only compared with a baseline of their own start."""
-    found: dict[Any, str] = {}
-    for name, group in arms.items():
-        if _variant(group) != baseline:
-            continue
-        other = found.get(_start(group))
-        if other is None or _budget(group) > _budget(arms[other]):
-            found[_start(group)] = name
-    return found
+def _folder(group: dict[int, dict[str, Any]]) -> Path:
+    return Path(next(iter(group.values()))["_record"]).parent
+
+
+def _pick(arms: dict[str, dict[int, dict[str, Any]]], names: list[str], arm: str) -> str:
+    """Of several equally good baselines, the one recorded in ``arm``'s folder (the same install), else the first."""
+    return next((n for n in names if _folder(arms[n]) == _folder(arms[arm])), names[0])
+
+
+def _reference(arms: dict[str, dict[int, dict[str, Any]]], arm: str, baseline: str) -> str | None:
+    """The Fig. 9 reference of ``arm``: the ``baseline`` arm of its curriculum start (``initial_levels``, None: the
+    config's) with the largest budget (the one that got furthest); None if its start has none. Arms are only compared
+    with a baseline of their own start."""
+    own = [n for n, g in arms.items() if _variant(g) == baseline and _start(g) == _start(arms[arm])]
+    if not own:
+        return None
+    top = max(_budget(arms[n]) for n in own)
+    return _pick(arms, [n for n in own if _budget(arms[n]) == top], arm)
 
 
 def _baseline_at_equal_budget(arms: dict[str, dict[int, dict[str, Any]]], arm: str, baseline: str) -> str | None:
     """The ``baseline`` arm of ``arm``'s start and budget (final win rates compare at equal budget), else the one of
     its start with the largest budget; None if its start has none."""
     group = arms[arm]
-    for name, other in arms.items():
-        if _variant(other) == baseline and _start(other) == _start(group) and _budget(other) == _budget(group):
-            return name
-    return _baselines(arms, baseline).get(_start(group))
+    equal = [
+        n for n, g in arms.items() if _variant(g) == baseline and _start(g) == _start(group) and _budget(g) == _budget(group)
+    ]
+    return _pick(arms, equal, arm) if equal else _reference(arms, arm, baseline)
 
 
 def _reached(run: dict[str, Any], level: int) -> float | None:
@@ -333,8 +340,6 @@ def claims_table(folders: list[Path], baseline: str = "baseline", levels: tuple[
     open from the start have none; the arm not reaching that level within its budget is censored: above its bound)."""
     arms = _arms(folders)
     candidates = [a for a, g in arms.items() if _variant(g) == baseline]
-    # The reference of the Fig. 9 measure: the baseline of the arm's start at its largest budget.
-    references = _baselines(arms, baseline)
     if not candidates:
         raise SystemExit(f"{[str(f) for f in folders]}: no {baseline!r} runs (arms: {sorted(arms)})")
     order = sorted(arms, key=lambda a: (a in candidates, a))
@@ -355,7 +360,7 @@ def claims_table(folders: list[Path], baseline: str = "baseline", levels: tuple[
     for arm in order:
         if arm in candidates:
             continue
-        reference = references.get(_start(arms[arm]))
+        reference = _reference(arms, arm, baseline)
         if reference is None:
             out.append(f"| {arm} | none of its start | - | - | 0 |")
             continue

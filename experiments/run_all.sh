@@ -268,3 +268,13 @@ $PY -m sb3_iobc.app.compare --timesteps 200000 --seeds 0 1 2 3 4 --workers 2 --v
   $PY experiments/report.py --claims experiments/out/start1_200k experiments/out/start1_200k_capped; } \
   > experiments/out/start1_200k_capped/tables.md
 $PY experiments/level3_diagnosis.py curves experiments/out/start1_200k_capped --out experiments/out/start1_200k_capped
+# Issue #21 §1: the 3-level start at 160 k again (baseline and the reversible arm, its clock capped) with every
+# trained model kept, and each final policy played on level 3 for 400 episodes (sampled actions) for the keep bar;
+# the tables against the earlier folder's runs too (its arms named [start3_160k_models] here)
+$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants baseline \
+  consistent_reversible_20k --initial-levels 3 --checkpoint-every 10000 --save-models --out experiments/out/start3_160k_models
+$PY experiments/final_eval.py experiments/out/start3_160k_models --levels 3 --episodes 400 --workers 2
+{ $PY experiments/report.py --level3 experiments/out/start3_160k experiments/out/start3_160k_models
+  $PY experiments/report.py --claims experiments/out/start3_160k experiments/out/start3_160k_models; } \
+  > experiments/out/start3_160k_models/tables.md
+$PY experiments/level3_diagnosis.py curves experiments/out/start3_160k_models --out experiments/out/start3_160k_models

@@ -71,21 +71,29 @@ def _eval(folder: Path, variant: str, seed: int, wins: int, episodes: int = 400,
 
 
 def test_an_arm_run_again_in_another_folder_is_its_own_arm(tmp_path: Path) -> None:
-    first, again = tmp_path / "first", tmp_path / "again"
-    for folder in (first, again):
+    """Never merged with the first folder's seeds; compared with the baseline of its own folder where it has one."""
+    first, again, alone = tmp_path / "first", tmp_path / "again", tmp_path / "alone"
+    for folder in (first, again, alone):
         folder.mkdir()
     for seed in range(3):
         _run(first, "baseline", seed, {1: 0, 2: 0, 3: 0, 4: 40_000}, 0.5, start=3)
         _run(first, "iobc", seed, {1: 0, 2: 0, 3: 0, 4: 30_000}, 0.4, start=3)
-        _run(again, "iobc", seed, {1: 0, 2: 0, 3: 0, 4: 10_000}, 0.7, start=3)  # the same arm, rerun elsewhere
-    lines = report.level3_table([first, again]).splitlines()
-    rerun = next(line for line in lines if line.startswith("| iobc (start 3) [again] |"))
-    cells = [c.strip() for c in rerun.split("|")[1:-1]]
-    assert cells[3] == "0.25" and cells[5].startswith("3 of 3")  # against first's baseline, never merged with first's iobc
-    original = next(line for line in lines if line.startswith("| iobc (start 3) |"))
-    assert [c.strip() for c in original.split("|")[1:-1]][3] == "0.75"
+        _run(again, "baseline", seed, {1: 0, 2: 0, 3: 0, 4: 20_000}, 0.8, start=3)  # both arms rerun elsewhere
+        _run(again, "iobc", seed, {1: 0, 2: 0, 3: 0, 4: 10_000}, 0.7, start=3)
+        _run(alone, "iobc", seed, {1: 0, 2: 0, 3: 0, 4: 8_000}, 0.6, start=3)  # an arm without a baseline of its own
+
+    def cells(text: str, arm: str) -> list[str]:
+        return [c.strip() for c in next(ln for ln in text.splitlines() if ln.startswith(f"| {arm} |")).split("|")[1:-1]]
+
+    text = report.level3_table([first, again, alone])
+    assert cells(text, "iobc (start 3)")[3] == "0.75"  # 30 k / first's 40 k
+    assert cells(text, "iobc (start 3) [again]")[3] == "0.50" and cells(text, "iobc (start 3) [again]")[5].startswith("0 of 3")
+    assert cells(text, "iobc (start 3) [alone]")[3] == "0.20" and cells(text, "iobc (start 3) [alone]")[5].startswith("3 of 3")
+    claims = report.claims_table([first, again, alone])
+    assert "| iobc (start 3) [again] | `baseline (start 3) [again]` |" in claims
+    assert "| iobc (start 3) [alone] | `baseline (start 3)` |" in claims
     with pytest.raises(SystemExit, match="no 'baseline' runs"):
-        report.level3_table([again])
+        report.level3_table([alone])
 
 
 def test_the_final_policies_measured_on_many_episodes_decide_the_keep_test_too(tmp_path: Path) -> None:
