@@ -5,8 +5,10 @@ that rate is the curriculum's window at the end of the run: 20-50 episodes (a st
 fewer episodes where a promotion restarted the window), while the differences it must tell apart are a few
 hundredths. Here each model that ``sb3-iobc compare --save-models`` kept is played on each asked level for
 ``--episodes`` episodes, sampling its actions as in training (``--deterministic`` plays greedily), and the counts go
-to ``<stem>.eval.json`` beside the run's record, where ``experiments/report.py --level3`` reads them. Every model
-plays the same seeded episode stream (``--seed``); a model whose file already holds the same measurement is skipped.
+to ``<folder>/final_eval/<stem>.json`` (its own folder: the run globs of compare and the experiment scripts never see
+it), where ``experiments/report.py --level3`` reads them. Every model plays the same seeded episode stream
+(``--seed``). A model already measured with the same settings is skipped, unless its zip changed since (the file
+records its SHA-256); a measurement with other settings replaces the file.
 
 python experiments/final_eval.py experiments/out/start3_160k_models --levels 3 --episodes 400 --workers 2
 """
@@ -14,6 +16,7 @@ python experiments/final_eval.py experiments/out/start3_160k_models --levels 3 -
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import sys
@@ -27,8 +30,12 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def eval_path(model: Path) -> Path:
-    """``<stem>.eval.json`` for ``<stem>.zip``."""
-    return model.with_suffix(".eval.json")
+    """``<folder>/final_eval/<stem>.json`` for ``<folder>/<stem>.zip``."""
+    return model.parent / "final_eval" / f"{model.stem}.json"
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _done(model: Path, settings: dict[str, Any]) -> bool:
@@ -36,7 +43,8 @@ def _done(model: Path, settings: dict[str, Any]) -> bool:
         recorded = json.loads(eval_path(model).read_text())
     except (OSError, ValueError):
         return False
-    return isinstance(recorded, dict) and {k: recorded.get(k) for k in settings} == settings
+    same = isinstance(recorded, dict) and {k: recorded.get(k) for k in settings} == settings
+    return same and recorded.get("model_sha256") == _sha256(model)
 
 
 def evaluate_one(model_path: str, env_id: str, settings: dict[str, Any], env_packages: tuple[str, ...]) -> str:
@@ -63,7 +71,9 @@ def evaluate_one(model_path: str, env_id: str, settings: dict[str, Any], env_pac
             raise SystemExit(f"{env_id}: its episodes report no is_success; there is no win rate to measure")
         levels[str(row["level"])] = {"episodes": row["episodes"], "wins": round(row["win_rate"] * row["episodes"]),
                                      "win_rate": row["win_rate"], "mean_length": row["mean_length"]}  # fmt: skip
-    write_text(eval_path(path), json.dumps({**settings, "env_id": env_id, "model": path.name, "results": levels}))
+    record = {**settings, "env_id": env_id, "model": path.name, "model_sha256": _sha256(path), "results": levels}
+    eval_path(path).parent.mkdir(exist_ok=True)
+    write_text(eval_path(path), json.dumps(record))
     return f"{path.name}: " + ", ".join(f"level {k} {v['wins']}/{v['episodes']}" for k, v in levels.items())
 
 
@@ -82,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--episodes, --workers and --levels must be at least 1")
     jobs = []
     for record in sorted(args.folder.glob("*_s*.json")):
-        if record.name.endswith(".eval.json"):
+        if record.name.endswith(".partial.json"):  # rows of an unfinished run, as earlier versions of compare wrote
             continue
         model = record.with_suffix(".zip")
         if not model.exists():

@@ -44,7 +44,7 @@ def _load_runs(folders: list[Path]) -> list[dict[str, Any]]:
         {**json.loads(p.read_text()), "_record": str(p)}
         for f in folders
         for p in sorted(f.glob("*_s*.json"))
-        if not p.name.endswith((".partial.json", ".eval.json"))
+        if not p.name.endswith(".partial.json")
     ]
 
 
@@ -142,7 +142,8 @@ def _censored(values: list[float | None], budget: int) -> str:
 
 def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
     """Runs of several folders by arm and seed; an arm recorded at two budgets becomes two arms (``name @ 80 k``),
-    and one that a later folder recorded again too (``name [folder]``: the same arm run again, never merged)."""
+    and one that a later folder recorded again too (``name [folder]``: the same arm run again, never merged; so the
+    seeds of one arm split over two folders are two arms, and two folders of the same name are one)."""
     runs = _load_runs(folders)
     budgets: dict[str, set[int]] = {}
     for r in runs:
@@ -161,8 +162,10 @@ def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
 
 
 def _evaluated(run: dict[str, Any], level: int = 3) -> dict[str, Any] | None:
-    """The final policy's measurement on ``level`` by experiments/final_eval.py (``<stem>.eval.json``), if any."""
-    path = Path(run["_record"]).with_suffix(".eval.json")
+    """The final policy's measurement on ``level`` by experiments/final_eval.py (``final_eval/<stem>.json`` in the
+    run's folder), if any."""
+    record = Path(run["_record"])
+    path = record.parent / "final_eval" / record.name
     if not path.exists():
         return None
     recorded = json.loads(path.read_text())
@@ -294,10 +297,14 @@ def _evaluated_table(by_arm: dict[str, dict[int, dict[str, Any]]], is_base: set[
     measured = {a: m for a, m in measured.items() if m}
     if not measured:
         return ""
-    first = next(m for group in measured.values() for m in group.values())
-    play = "sampled" if first["stochastic"] else "greedy"
+    settings = {(m["stochastic"], m["seed"]) for group in measured.values() for m in group.values()}
+    if len(settings) > 1:
+        raise SystemExit(f"the final policies were measured in different ways (sampled, seed): {sorted(settings)}; "
+                         "measure them all alike (experiments/final_eval.py) before comparing them")  # fmt: skip
+    stochastic, seed = settings.pop()
+    play = "sampled" if stochastic else "greedy"
     out = [f"\nThe final policies played on level 3 (experiments/final_eval.py; {play} actions, episode stream seed "
-           f"{first['seed']}): win rate (wins / episodes) and, against the baseline of the same seed, the difference "
+           f"{seed}): win rate (wins / episodes) and, against the baseline of the same seed, the difference "
            "with its 95 % interval (normal approximation):\n",
            f"| arm | seeds measured | level-3 win rate, median [95 % CI] | seeds ≥ {LEVEL3_KEEP} and above the baseline's "
            "| above the baseline's by more than the interval |", "|---|---|---|---|---|"]  # fmt: skip

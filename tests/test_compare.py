@@ -440,7 +440,10 @@ def test_save_models_keeps_each_trained_model_for_evaluate(tmp_path: Path) -> No
     run_one(without)
     assert not RunFiles(tmp_path, without.stem).model.exists()
     asked = RunSpec("baseline", 0, 32, ENV, str(tmp_path), extra=SMALL_HP, save_model=True)
-    assert run_one(asked).endswith("done already, without its model (it finished without --save-models)")
+    assert run_one(asked).endswith("(it finished without --save-models; delete baseline_s0.json to train it again)")
+    normalized = RunSpec("baseline", 1, 32, ENV, str(tmp_path), extra={**SMALL_HP, "normalize": True}, save_model=True)
+    with pytest.raises(ValueError, match="normalizes its env"):
+        run_one(normalized)
     assert sorted(p.name for p in tmp_path.glob("*.zip")) == ["iobc_s0_start2.zip"]  # no checkpoint left either
 
 

@@ -67,7 +67,8 @@ def _eval(folder: Path, variant: str, seed: int, wins: int, episodes: int = 400,
     stem = f"{variant}_s{seed}" + (f"_start{start}" if start else "")
     result = {"episodes": episodes, "wins": wins, "win_rate": wins / episodes, "mean_length": 50.0}
     record = {"levels": [3], "episodes": episodes, "stochastic": True, "seed": 0, "results": {"3": result}}
-    (folder / f"{stem}.eval.json").write_text(json.dumps(record))
+    (folder / "final_eval").mkdir(exist_ok=True)
+    (folder / "final_eval" / f"{stem}.json").write_text(json.dumps(record))
 
 
 def test_an_arm_run_again_in_another_folder_is_its_own_arm(tmp_path: Path) -> None:
@@ -112,22 +113,32 @@ def test_the_final_policies_measured_on_many_episodes_decide_the_keep_test_too(t
     assert cells[3] == "2 of 3 (0, 2)" and cells[4] == "1 of 3"  # +0.20 is outside ±0.06, +0.025 is not
     per_seed = next(line for line in text.splitlines() if line.startswith("| iobc (start 3) | s0:"))
     assert "s0: 0.800 (320/400), +0.200 ± 0.062" in per_seed and "s1: 0.700 (280/400), -0.050" in per_seed
+    greedy = json.loads((tmp_path / "final_eval" / "baseline_s2_start3.json").read_text())
+    (tmp_path / "final_eval" / "baseline_s2_start3.json").write_text(json.dumps({**greedy, "stochastic": False}))
+    with pytest.raises(SystemExit, match="measured in different ways"):
+        report.level3_table(tmp_path)
 
 
 def test_final_eval_measures_every_kept_model_once(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import final_eval  # experiments/ is on sys.path (above)
+
     from sb3_iobc.app.compare import RunSpec, run_one
 
-    final_eval = pytest.importorskip("final_eval", reason="experiments/final_eval.py")
     hp = {"n_envs": 1, "n_steps": 32, "batch_size": 32, "n_epochs": 1}
     run_one(RunSpec("iobc", 0, 32, "ReLeGSim-Small-v0", str(tmp_path), extra=hp, save_model=True))
     run_one(RunSpec("baseline", 0, 32, "ReLeGSim-Small-v0", str(tmp_path), extra=hp))  # no model kept
     assert final_eval.main([str(tmp_path), "--levels", "1", "3", "--episodes", "3", "--workers", "1"]) == 0
     out = capsys.readouterr()
     assert "baseline_s0.json: no model beside it" in out.err and "iobc_s0.zip: level 1 " in out.out
-    record = json.loads((tmp_path / "iobc_s0.eval.json").read_text())
+    record = json.loads((tmp_path / "final_eval" / "iobc_s0.json").read_text())
     assert record["stochastic"] and record["episodes"] == 3 and set(record["results"]) == {"1", "3"}
     assert all(r["episodes"] == 3 and 0 <= r["wins"] <= 3 for r in record["results"].values())
+    assert sorted(p.name for p in tmp_path.glob("*_s*.json")) == ["baseline_s0.json", "iobc_s0.json"]  # runs only
     assert final_eval.main([str(tmp_path), "--levels", "1", "3", "--episodes", "3", "--workers", "1"]) == 0
     assert "iobc_s0.zip: measured already" in capsys.readouterr().out
+    with open(tmp_path / "iobc_s0.zip", "ab") as f:  # the run was redone: another model under the same name
+        f.write(b"\0")
+    assert final_eval.main([str(tmp_path), "--levels", "1", "3", "--episodes", "3", "--workers", "1"]) == 0
+    assert "iobc_s0.zip: level 1 " in capsys.readouterr().out
     with pytest.raises(SystemExit):
         final_eval.main([str(tmp_path), "--episodes", "0"])

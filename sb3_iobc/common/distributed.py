@@ -33,12 +33,16 @@ BACKEND_VARIABLE = "SB3_IOBC_DIST_BACKEND"
 share one GPU, which NCCL refuses)."""
 
 
-_BIND_BEFORE_THE_GROUP = ("torch.distributed.nn", "torch.distributed.fsdp", "torch.distributed.optim")
-"""Modules imported before the process group is made. Their functions take ``group=dist.group.WORLD`` as a default
-argument, evaluated when the module is imported: imported after ``init_process_group`` (torch.optim imports them on
-the first optimizer, through torch._dynamo), they would hold the group for good, ``destroy_process_group`` could not
-free it, and gloo's threads would still run while the interpreter shuts down, which aborts a rank now and then
-("terminate called without an active exception"). Imported before, their default is ``None``."""
+_BIND_BEFORE_THE_GROUP = (
+    "torch.distributed.nn",  # 10 functions with group=group.WORLD; the first optimizer imports it (via torch._dynamo)
+    "torch.distributed.optim",  # ZeroRedundancyOptimizer(process_group=dist.group.WORLD)
+    "torch.distributed.fsdp.sharded_grad_scaler",  # ShardedGradScaler(process_group=dist.group.WORLD)
+)
+"""Modules imported before the process group is made. Some of their functions take ``dist.group.WORLD`` as a default
+argument, evaluated when the module is imported: imported after ``init_process_group``, they would hold the group
+for good, ``destroy_process_group`` could not free it, and gloo's threads would still run while the interpreter
+shuts down, which aborts a rank now and then ("terminate called without an active exception"). Imported before,
+their default is ``None``."""
 
 
 def _env_int(name: str, default: int) -> int:
@@ -125,7 +129,10 @@ def init_distributed(backend: str | None = None) -> bool:
     if th.cuda.is_available():
         th.cuda.set_device(get_local_rank() % th.cuda.device_count())
     for module in _BIND_BEFORE_THE_GROUP:
-        importlib.import_module(module)
+        try:
+            importlib.import_module(module)
+        except ImportError:  # a torch build without it: nothing can bind the group through it either
+            pass
     dist.init_process_group(backend=backend or os.environ.get(BACKEND_VARIABLE) or default_backend())
     # Leaving without destroying the group makes NCCL warn at exit; destroying it is local and waits for no peer.
     atexit.register(_destroy)

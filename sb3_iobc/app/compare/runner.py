@@ -573,9 +573,13 @@ def run_one(spec: RunSpec) -> str:
     if _finished(files.result):
         files.remove_checkpoints()  # left by a kill between writing the result and removing them
         if spec.save_model and not files.model.exists():
-            return f"{spec.stem}: done already, without its model (it finished without --save-models)"
+            why = f"it finished without --save-models; delete {files.result.name} to train it again"
+            return f"{spec.stem}: done already, without its model ({why})"
         return f"{spec.stem}: done already"
     model, callbacks, curriculum = build(spec)
+    if spec.save_model and model.get_vec_normalize_env() is not None:
+        raise ValueError(f"{spec.stem}: --save-models keeps the policy alone, and this run normalizes its env "
+                         "(normalize in its config), whose statistics sb3-iobc evaluate would not apply")  # fmt: skip
     files.remove_temporaries()
     rows: list[dict[str, Any]] = []
     wall_s, note = 0.0, ""
