@@ -69,8 +69,9 @@ def evaluate_one(model_path: str, env_id: str, settings: dict[str, Any], env_pac
     for row in rows:
         if row["win_rate"] is None:
             raise SystemExit(f"{env_id}: its episodes report no is_success; there is no win rate to measure")
-        levels[str(row["level"])] = {"episodes": row["episodes"], "wins": round(row["win_rate"] * row["episodes"]),
-                                     "win_rate": row["win_rate"], "mean_length": row["mean_length"]}  # fmt: skip
+        # the episodes that reported an outcome (a time limit's truncation reports none, and is not counted)
+        levels[str(row["level"])] = {"episodes": row["outcomes"], "wins": row["wins"], "win_rate": row["win_rate"],
+                                     "mean_length": row["mean_length"]}  # fmt: skip
     record = {**settings, "env_id": env_id, "model": path.name, "model_sha256": _sha256(path), "results": levels}
     eval_path(path).parent.mkdir(exist_ok=True)
     write_text(eval_path(path), json.dumps(record))
@@ -90,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.workers < 1 or any(level < 1 for level in args.levels):
         parser.error("--episodes, --workers and --levels must be at least 1")
+    settings = _settings(args)
     jobs = []
     for record in sorted(args.folder.glob("*_s*.json")):
         if record.name.endswith(".partial.json"):  # rows of an unfinished run, as earlier versions of compare wrote
@@ -99,10 +101,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{record.name}: no model beside it (run compare with --save-models); skipped", file=sys.stderr)
             continue
         env_id = json.loads(record.read_text())["env_id"]
-        if _done(model, _settings(args)):
+        if _done(model, settings):
             print(f"{model.name}: measured already")
             continue
-        jobs.append((str(model), env_id, _settings(args), tuple(args.env_package)))
+        jobs.append((str(model), env_id, settings, tuple(args.env_package)))
     if not jobs:
         return 0
     with ProcessPoolExecutor(max_workers=args.workers) as pool:

@@ -208,6 +208,7 @@ def test_stochastic_evaluation_plays_the_sampled_policy() -> None:
     greedy = evaluate_model(Coin(), "OneStepCoin-v0", {}, [None], 4, deterministic=True)
     sampled = evaluate_model(Coin(), "OneStepCoin-v0", {}, [None], 4, deterministic=False)
     assert greedy[0]["win_rate"] == 0.0 and sampled[0]["win_rate"] == 1.0
+    assert (greedy[0]["wins"], greedy[0]["outcomes"], sampled[0]["wins"], sampled[0]["outcomes"]) == (0, 4, 4, 4)
 
 
 @pytest.mark.parametrize(

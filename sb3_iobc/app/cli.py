@@ -235,7 +235,8 @@ def evaluate_model(
     """Play ``episodes`` episodes per level with SB3's ``evaluate_policy`` (LSTM state carried through each episode).
 
     :return: one row per level: ``level``, ``episodes``, ``win_rate`` (None where the env reports no ``is_success``),
-        ``mean_return``, ``std_return``, ``mean_length``
+        ``wins`` and ``outcomes`` (the counts behind it: episodes that ended with ``is_success`` true, and with the key
+        at all), ``mean_return``, ``std_return``, ``mean_length``
     """
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
@@ -263,6 +264,8 @@ def evaluate_model(
                 "level": level,
                 "episodes": len(returns),
                 "win_rate": float(np.mean(outcomes)) if outcomes else None,
+                "wins": int(sum(outcomes)),
+                "outcomes": len(outcomes),
                 "mean_return": float(np.mean(returns)),
                 "std_return": float(np.std(returns)),
                 "mean_length": float(np.mean(lengths)),
