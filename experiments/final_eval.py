@@ -24,6 +24,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from sb3_iobc.app.compare.summary import run_records
+
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
     return {"levels": args.levels, "episodes": args.episodes, "stochastic": not args.deterministic, "seed": args.seed}
@@ -93,9 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--episodes, --workers and --levels must be at least 1")
     settings = _settings(args)
     jobs = []
-    for record in sorted(args.folder.glob("*_s*.json")):
-        if record.name.endswith(".partial.json"):  # rows of an unfinished run, as earlier versions of compare wrote
-            continue
+    for record in run_records(args.folder):
         model = record.with_suffix(".zip")
         if not model.exists():
             print(f"{record.name}: no model beside it (run compare with --save-models); skipped", file=sys.stderr)

@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 from babyai import bootstrap_median
 
+from sb3_iobc.app.compare.summary import run_records
+
 LEVEL3_KEEP = 0.6  # issue #21 §1: the final level-3 win rate IOBC must keep
 
 
@@ -40,12 +42,7 @@ def _at(run: dict[str, Any], share: float, key: str) -> float | None:
 
 def _load_runs(folders: list[Path]) -> list[dict[str, Any]]:
     """The finished compare runs (``<variant>_s<seed>[...].json``) of the folders, each with its file as ``_record``."""
-    return [
-        {**json.loads(p.read_text()), "_record": str(p)}
-        for f in folders
-        for p in sorted(f.glob("*_s*.json"))
-        if not p.name.endswith(".partial.json")
-    ]
+    return [{**json.loads(p.read_text()), "_record": str(p)} for f in folders for p in run_records(f)]
 
 
 def table(folder: Path) -> str:

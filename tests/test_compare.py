@@ -570,6 +570,23 @@ def test_an_arms_curriculum_arguments_reach_its_curriculum_callback() -> None:
     assert shared["initial_levels"] == plain["initial_levels"] == 3 and shared["window"] == plain["window"]
 
 
+def test_the_reversible_share_arm_is_the_reversible_arm_with_the_guided_share() -> None:
+    """``consistent_reversible_20k_share`` changes one thing against ``consistent_reversible_20k``: the curriculum keeps
+    the guided levels at 70 % of the episodes once unguided ones open. So before level 4 opens both are the same run."""
+
+    def hp(variant: str) -> dict[str, Any]:
+        return hyperparameters(RunSpec(variant, 0, 160000, ENV, "unused", initial_levels=3))
+
+    shared, plain = hp("consistent_reversible_20k_share"), hp("consistent_reversible_20k")
+    curriculum = "sb3_iobc.callbacks.CurriculumCallback"
+    for config in (shared, plain):
+        entry = next(e for e in config["callback"] if curriculum in e)
+        config["callback"] = [e for e in config["callback"] if e is not entry]
+        config["_curriculum"] = entry[curriculum]
+    assert shared["_curriculum"].pop("guided_share") == 0.7 and "guided_share" not in plain["_curriculum"]
+    assert shared == plain
+
+
 def test_an_arm_whose_callback_is_missing_or_misnamed_is_refused(tmp_path, monkeypatch) -> None:
     """An arm's callback arguments are merged after the config check: a name its callback does not take, or an
     entry without that callback (they would be dropped without a word), are ConfigErrors naming the arm."""

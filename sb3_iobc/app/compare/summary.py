@@ -20,16 +20,21 @@ from sb3_iobc.app.compare.files import write_text
 FIELDS = ["variant", "seed", "steps", "metric", "level", "value"]
 
 
+def run_records(out: str | Path) -> list[Path]:
+    """The result files of the runs in ``out`` (``<variant>_s<seed>[...].json``), sorted by name: what
+    :func:`load_runs`, ``experiments/report.py`` and ``experiments/final_eval.py`` read. The rows an earlier version
+    of compare kept beside a checkpoint (``.partial.json``) are not results; the files are not opened here."""
+    return [path for path in sorted(Path(out).glob("*_s*.json")) if not path.name.endswith(".partial.json")]
+
+
 def load_runs(out: str | Path) -> list[dict[str, Any]]:
-    """The finished runs in ``out`` (``<variant>_s<seed>.json``), sorted by file name.
+    """The finished runs in ``out`` (:func:`run_records`), sorted by file name.
 
     A file that is unreadable or has no rows is not a finished run: it is skipped with a warning (``run_one`` runs
     it again), so it can neither crash the summary nor count as a seed.
     """
     runs = []
-    for path in sorted(Path(out).glob("*_s*.json")):
-        if path.name.endswith(".partial.json"):  # an earlier version's rows beside a checkpoint
-            continue
+    for path in run_records(out):
         try:
             run = json.loads(path.read_text())
         except (OSError, ValueError) as exc:
