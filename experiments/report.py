@@ -8,6 +8,7 @@ python experiments/report.py --claims experiments/out/A experiments/out/B  # iss
 
 from __future__ import annotations
 
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -140,8 +141,10 @@ def _censored(values: list[float | None], budget: int) -> str:
 def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
     """Runs of several folders by arm and seed; an arm recorded at two budgets becomes two arms (``name @ 80 k``),
     and one that a later folder recorded again too (``name [folder]``: the same arm run again, never merged; so the
-    seeds of one arm split over two folders are two arms, and two folders of the same name are one)."""
+    seeds of one arm split over two folders are two arms; a folder is named by its path where two share a name)."""
     runs = _load_runs(folders)
+    names = [Path(f).name for f in folders]
+    label = {Path(f): Path(f).name if names.count(Path(f).name) == 1 else str(f) for f in folders}
     budgets: dict[str, set[int]] = {}
     for r in runs:
         budgets.setdefault(r["variant"], set()).add(int(r["timesteps"]))
@@ -153,19 +156,24 @@ def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
             name += f" (start {r['initial_levels']})"
         folder = Path(r["_record"]).parent
         if owner.setdefault(name, folder) != folder:
-            name += f" [{folder.name}]"
+            name += f" [{label[folder]}]"
         arms.setdefault(name, {})[int(r["seed"])] = r
     return arms
 
 
 def _evaluated(run: dict[str, Any], level: int = 3) -> dict[str, Any] | None:
     """The final policy's measurement on ``level`` by experiments/final_eval.py (``final_eval/<stem>.json`` in the
-    run's folder), if any."""
+    run's folder), if any. Where the run's model is still beside it, the measurement must be of that model (its
+    SHA-256): a run redone after it was measured is refused, not reported with the old policy's rates."""
     record = Path(run["_record"])
     path = record.parent / "final_eval" / record.name
     if not path.exists():
         return None
     recorded = json.loads(path.read_text())
+    model = record.with_suffix(".zip")
+    if model.exists() and recorded.get("model_sha256") != hashlib.sha256(model.read_bytes()).hexdigest():
+        raise SystemExit(f"{path} measured another model than {model} (SHA-256 differs): run "
+                         f"experiments/final_eval.py {record.parent} again")  # fmt: skip
     result = recorded["results"].get(str(level))
     return None if result is None else {**result, "stochastic": recorded["stochastic"], "seed": recorded["seed"]}
 

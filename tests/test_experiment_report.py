@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -95,6 +96,12 @@ def test_an_arm_run_again_in_another_folder_is_its_own_arm(tmp_path: Path) -> No
     assert "| iobc (start 3) [alone] | `baseline (start 3)` |" in claims
     with pytest.raises(SystemExit, match="no 'baseline' runs"):
         report.level3_table([alone])
+    twin = tmp_path / "elsewhere" / "again"  # a second folder named "again": named by its path, not merged
+    twin.mkdir(parents=True)
+    for seed in range(3):
+        _run(twin, "iobc", seed, {1: 0, 2: 0, 3: 0, 4: 12_000}, 0.7, start=3)
+    text = report.level3_table([first, again, twin])
+    assert cells(text, f"iobc (start 3) [{again}]")[3] == "0.50" and cells(text, f"iobc (start 3) [{twin}]")[3] == "0.30"
 
 
 def test_the_final_policies_measured_on_many_episodes_decide_the_keep_test_too(tmp_path: Path) -> None:
@@ -116,6 +123,16 @@ def test_the_final_policies_measured_on_many_episodes_decide_the_keep_test_too(t
     greedy = json.loads((tmp_path / "final_eval" / "baseline_s2_start3.json").read_text())
     (tmp_path / "final_eval" / "baseline_s2_start3.json").write_text(json.dumps({**greedy, "stochastic": False}))
     with pytest.raises(SystemExit, match="measured in different ways"):
+        report.level3_table(tmp_path)
+    (tmp_path / "final_eval" / "baseline_s2_start3.json").write_text(json.dumps(greedy))
+    model = tmp_path / "iobc_s1_start3.zip"  # the run's model kept beside it: the measurement must be of this one
+    model.write_bytes(b"a model")
+    measured = json.loads((tmp_path / "final_eval" / "iobc_s1_start3.json").read_text())
+    sha = hashlib.sha256(b"a model").hexdigest()
+    (tmp_path / "final_eval" / "iobc_s1_start3.json").write_text(json.dumps({**measured, "model_sha256": sha}))
+    assert report.level3_table(tmp_path) == text
+    model.write_bytes(b"the run redone")
+    with pytest.raises(SystemExit, match=r"iobc_s1_start3.json measured another model than .*iobc_s1_start3.zip"):
         report.level3_table(tmp_path)
 
 
