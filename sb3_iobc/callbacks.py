@@ -264,7 +264,9 @@ class BetaScheduleCallback(BaseCallback):
         if isinstance(decay_steps, bool) or not isinstance(decay_steps, int | float) or int(decay_steps) <= 0:
             raise ValueError(f"decay_steps must be a positive number of environment steps, got {decay_steps!r}")
         for name, value in (("initial_beta", initial_beta), ("final_beta", final_beta)):
-            if value is not None and (not isinstance(value, int | float) or not math.isfinite(value) or value < 0):
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0
+            ):  # a YAML "yes" is True, which is an int
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if initial_beta is not None and final_beta > initial_beta:
             raise ValueError(f"final_beta={final_beta!r} must not exceed initial_beta={initial_beta!r}: β decays toward it")

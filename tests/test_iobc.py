@@ -164,6 +164,10 @@ def test_beta_schedules() -> None:
         BetaScheduleCallback(100, schedule="cosine")
     with pytest.raises(ValueError, match="decay_steps"):
         BetaScheduleCallback(0)
+    with pytest.raises(ValueError, match="final_beta must be a finite number >= 0, got True"):
+        BetaScheduleCallback(100, final_beta=True)
+    with pytest.raises(ValueError, match="initial_beta must be a finite number >= 0, got nan"):
+        BetaScheduleCallback(100, initial_beta=float("nan"))
     with pytest.raises(ValueError, match="iobc_beta"):
         IOBCRecurrentPPO("MlpLstmPolicy", _identity_env(), iobc_beta=-1.0)
 
