@@ -249,6 +249,14 @@ for ES in 900000 950000; do
     --reversible --level-balance --final-beta 0.25 --level-final-beta 2=1.0 --level3-guide consistent_flanking \
     --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 --expert-seed 1 --final-lr 0 --eval-seed $ES --out $O3
 done
+# ... and the same run with a larger student budget, 60 k steps (the experts took 80 k together); run on another
+# machine, so the seed-1 experts, their evaluations and the guides' are made again in the new folder
+O4=experiments/out/distill_e1_l2floor_lr0_60k
+for ES in 900000 950000; do
+  $PY experiments/distill.py --expert-steps 40000 --distill-steps 60000 --decay-steps 10000 --adaptive --per-level \
+    --reversible --level-balance --final-beta 0.25 --level-final-beta 2=1.0 --level3-guide consistent_flanking \
+    --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 --expert-seed 1 --final-lr 0 --eval-seed $ES --out $O4
+done
 # Issue #21 §2: Fig. 6 (β = 4 vs β = 1, both decayed over a quarter of the budget) at the same start and budget
 $PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants beta_high beta_low \
   --initial-levels 3 --checkpoint-every 10000 --out experiments/out/start3_160k_fig6
@@ -278,3 +286,14 @@ $PY experiments/final_eval.py experiments/out/start3_160k_models --levels 3 --ep
   $PY experiments/report.py --claims experiments/out/start3_160k experiments/out/start3_160k_models; } \
   > experiments/out/start3_160k_models/tables.md
 $PY experiments/level3_diagnosis.py curves experiments/out/start3_160k_models --out experiments/out/start3_160k_models
+# ... and the lever that left: the same reversible arm with the guided levels kept at 70 % of the episodes once level 4
+# opens (consistent_reversible_20k_share), beside a baseline of the same machine (a new machine replays the recorded
+# runs for about 20 rollouts only), every model kept and measured on level 3
+$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants baseline \
+  consistent_reversible_20k_share --initial-levels 3 --checkpoint-every 10000 --save-models \
+  --out experiments/out/start3_160k_share
+$PY experiments/final_eval.py experiments/out/start3_160k_share --levels 3 --episodes 400 --workers 2
+{ $PY experiments/report.py --level3 experiments/out/start3_160k_models experiments/out/start3_160k_share
+  $PY experiments/report.py --claims experiments/out/start3_160k_models experiments/out/start3_160k_share; } \
+  > experiments/out/start3_160k_share/tables.md
+$PY experiments/level3_diagnosis.py curves experiments/out/start3_160k_share --out experiments/out/start3_160k_share
