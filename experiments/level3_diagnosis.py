@@ -41,6 +41,7 @@ import numpy as np
 
 from rule_agents import FlankingAttackAgent
 from rule_agents.flanking import off_course
+from sb3_iobc.app.compare.summary import run_records
 
 LEVEL = 3
 MAP_SIZE = 32  # ReLeGSim-Small
@@ -104,7 +105,7 @@ def curves(folders: Sequence[Path], out: Path) -> str:
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|",
     ]
     for folder in folders:
-        runs = [json.loads(p.read_text()) for p in sorted(folder.glob("*_s*.json")) if ".partial" not in p.name]
+        runs = [json.loads(p.read_text()) for p in run_records(folder)]
         for run in runs:
             p = phases(run)
             if "peak" not in p:

@@ -17,8 +17,6 @@ from typing import Any
 import numpy as np
 from babyai import bootstrap_median
 
-from sb3_iobc.app.compare.summary import run_records
-
 LEVEL3_KEEP = 0.6  # issue #21 §1: the final level-3 win rate IOBC must keep
 
 
@@ -42,8 +40,12 @@ def _at(run: dict[str, Any], share: float, key: str) -> float | None:
 
 
 def _load_runs(folders: list[Path]) -> list[dict[str, Any]]:
-    """The finished compare runs (``<variant>_s<seed>[...].json``) of the folders, each with its file as ``_record``."""
-    return [{**json.loads(p.read_text()), "_record": str(p)} for f in folders for p in run_records(f)]
+    """The finished compare runs (``<variant>_s<seed>[...].json``) of the folders, each with its file as ``_record``; a
+    folder named twice (two spellings of one path) is read once."""
+    from sb3_iobc.app.compare.summary import run_records  # here: the package's import is not needed for the tables
+
+    unique = list(dict.fromkeys(Path(f).resolve() for f in folders))
+    return [{**json.loads(p.read_text()), "_record": str(p)} for f in unique for p in run_records(f)]
 
 
 def table(folder: Path) -> str:
@@ -143,8 +145,9 @@ def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
     and one that a later folder recorded again too (``name [folder]``: the same arm run again, never merged; so the
     seeds of one arm split over two folders are two arms; a folder is named by its path where two share a name)."""
     runs = _load_runs(folders)
-    names = [Path(f).name for f in folders]
-    label = {Path(f): Path(f).name if names.count(Path(f).name) == 1 else str(f) for f in folders}
+    unique = list(dict.fromkeys(Path(f).resolve() for f in folders))  # as _load_runs reads them
+    names = [f.name for f in unique]
+    label = {f: f.name if names.count(f.name) == 1 else str(f) for f in unique}
     budgets: dict[str, set[int]] = {}
     for r in runs:
         budgets.setdefault(r["variant"], set()).add(int(r["timesteps"]))
@@ -172,7 +175,8 @@ def _evaluated(run: dict[str, Any], level: int = 3) -> dict[str, Any] | None:
     recorded = json.loads(path.read_text())
     model = record.with_suffix(".zip")
     if model.exists() and recorded.get("model_sha256") != hashlib.sha256(model.read_bytes()).hexdigest():
-        raise SystemExit(f"{path} measured another model than {model} (SHA-256 differs): run "
+        why = "SHA-256 differs" if recorded.get("model_sha256") else "it records no SHA-256 to check"
+        raise SystemExit(f"{path} measured another model than {model} ({why}): run "
                          f"experiments/final_eval.py {record.parent} again")  # fmt: skip
     result = recorded["results"].get(str(level))
     return None if result is None else {**result, "stochastic": recorded["stochastic"], "seed": recorded["seed"]}

@@ -265,7 +265,7 @@ class BetaScheduleCallback(BaseCallback):
             raise ValueError(f"decay_steps must be a positive number of environment steps, got {decay_steps!r}")
         for name, value in (("initial_beta", initial_beta), ("final_beta", final_beta)):
             if value is not None and (
-                isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0
+                isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or value < 0
             ):  # a YAML "yes" is True, which is an int
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if initial_beta is not None and final_beta > initial_beta:
@@ -287,7 +287,11 @@ class BetaScheduleCallback(BaseCallback):
         self.level_final_beta = _check_level_final_beta(level_final_beta, per_level, self.guide_win_rates, initial_beta)
         if isinstance(match_ratio, bool) or not isinstance(match_ratio, int | float) or not 0.0 < match_ratio <= 1.0:
             raise ValueError(f"match_ratio must be in (0, 1], got {match_ratio!r}")
-        if not isinstance(window, int) or not isinstance(min_episodes, int) or window < 1 or not 1 <= min_episodes <= window:
+        if (
+            any(isinstance(n, bool) or not isinstance(n, int) for n in (window, min_episodes))
+            or window < 1
+            or not 1 <= min_episodes <= window
+        ):
             raise ValueError(
                 f"need window >= 1 and 1 <= min_episodes <= window, got window={window!r}, min_episodes={min_episodes!r}"
             )

@@ -30,7 +30,7 @@ from sb3_iobc.app.compare.runner import (
     save_checkpoint,
     source_commit,
 )
-from sb3_iobc.app.compare.summary import load_runs, write_table
+from sb3_iobc.app.compare.summary import load_runs, run_records, write_table
 from sb3_iobc.app.compare.variants import Variant
 from sb3_iobc.app.zoo import ConfigError
 
@@ -607,3 +607,14 @@ def test_an_arm_whose_callback_is_missing_or_misnamed_is_refused(tmp_path, monke
     with pytest.raises(ConfigError, match=r"arm 'typo': curriculum names \['guided_shares'\], which "
                                           "CurriculumCallback does not take"):  # fmt: skip
         hyperparameters(RunSpec("typo", 0, 64, ENV, "unused"))
+
+
+def test_run_records_are_the_results_only(tmp_path) -> None:
+    """The files every reader of a compare folder takes as its runs: results, not an earlier version's rows beside a
+    checkpoint, nor the checkpoints, models and measurements that share the folder."""
+    for name in ("iobc_s0.json", "baseline_s1_start3.json", "iobc_s0.partial.json", "iobc_s0.ckpt.zip", "iobc_s0.zip",
+                 "summary.json", "results.csv"):  # fmt: skip
+        (tmp_path / name).write_text("{}")
+    (tmp_path / "final_eval").mkdir()
+    (tmp_path / "final_eval" / "iobc_s0.json").write_text("{}")
+    assert [p.name for p in run_records(tmp_path)] == ["baseline_s1_start3.json", "iobc_s0.json"]

@@ -72,7 +72,7 @@ def _eval(folder: Path, variant: str, seed: int, wins: int, episodes: int = 400,
     (folder / "final_eval" / f"{stem}.json").write_text(json.dumps(record))
 
 
-def test_an_arm_run_again_in_another_folder_is_its_own_arm(tmp_path: Path) -> None:
+def test_an_arm_run_again_in_another_folder_is_its_own_arm(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Never merged with the first folder's seeds; compared with the baseline of its own folder where it has one."""
     first, again, alone = tmp_path / "first", tmp_path / "again", tmp_path / "alone"
     for folder in (first, again, alone):
@@ -102,6 +102,11 @@ def test_an_arm_run_again_in_another_folder_is_its_own_arm(tmp_path: Path) -> No
         _run(twin, "iobc", seed, {1: 0, 2: 0, 3: 0, 4: 12_000}, 0.7, start=3)
     text = report.level3_table([first, again, twin])
     assert cells(text, f"iobc (start 3) [{again}]")[3] == "0.50" and cells(text, f"iobc (start 3) [{twin}]")[3] == "0.30"
+    monkeypatch.chdir(tmp_path)
+    spelled_twice = report.level3_table([first, again, Path("again")])  # one folder, absolute and relative: one arm
+    assert spelled_twice == report.level3_table([first, again])
+    monkeypatch.chdir(again)  # "." is named by the folder it is
+    assert cells(report.level3_table([first, Path(".")]), "iobc (start 3) [again]")[3] == "0.50"
 
 
 def test_the_final_policies_measured_on_many_episodes_decide_the_keep_test_too(tmp_path: Path) -> None:
@@ -133,6 +138,9 @@ def test_the_final_policies_measured_on_many_episodes_decide_the_keep_test_too(t
     assert report.level3_table(tmp_path) == text
     model.write_bytes(b"the run redone")
     with pytest.raises(SystemExit, match=r"iobc_s1_start3.json measured another model than .*iobc_s1_start3.zip"):
+        report.level3_table(tmp_path)
+    (tmp_path / "final_eval" / "iobc_s1_start3.json").write_text(json.dumps(measured))  # an older final_eval's record
+    with pytest.raises(SystemExit, match="it records no SHA-256 to check"):
         report.level3_table(tmp_path)
 
 

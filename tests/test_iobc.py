@@ -164,10 +164,16 @@ def test_beta_schedules() -> None:
         BetaScheduleCallback(100, schedule="cosine")
     with pytest.raises(ValueError, match="decay_steps"):
         BetaScheduleCallback(0)
-    with pytest.raises(ValueError, match="final_beta must be a finite number >= 0, got True"):
-        BetaScheduleCallback(100, final_beta=True)
-    with pytest.raises(ValueError, match="initial_beta must be a finite number >= 0, got nan"):
-        BetaScheduleCallback(100, initial_beta=float("nan"))
+    for name in ("initial_beta", "final_beta"):  # a YAML "yes" is True, an int
+        with pytest.raises(ValueError, match=f"{name} must be a finite number >= 0, got True"):
+            BetaScheduleCallback(100, **{name: True})
+    with pytest.raises(ValueError, match=r"need window >= 1 .* got window=True"):
+        BetaScheduleCallback(100, window=True)
+    with pytest.raises(ValueError, match=r"min_episodes=True"):
+        BetaScheduleCallback(100, min_episodes=True)
+    for name, value in (("iobc_beta", True), ("iobc_beta", "2"), ("demo_beta", True), ("demo_beta_final", "0")):
+        with pytest.raises(ValueError, match=f"{name} must be a finite number >= 0, got {value!r}"):
+            IOBCRecurrentPPO("MlpLstmPolicy", _identity_env(), **{name: value})
     with pytest.raises(ValueError, match="iobc_beta"):
         IOBCRecurrentPPO("MlpLstmPolicy", _identity_env(), iobc_beta=-1.0)
 

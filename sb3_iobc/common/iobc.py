@@ -43,6 +43,7 @@ adds it to its loss; the feed-forward hook joins its gradient exactly as the gui
 
 from __future__ import annotations
 
+import numbers
 import warnings
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping
@@ -156,7 +157,8 @@ class IOBCMixin:
         **kwargs: Any,
     ) -> None:
         for name, value in (("iobc_beta", iobc_beta), ("demo_beta", demo_beta), ("demo_beta_final", demo_beta_final)):
-            if not np.isfinite(value) or value < 0:
+            # A YAML "yes" is True (an int) and a string would reach np.isfinite: both named here instead.
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if demo_beta_schedule not in TIME_SCHEDULES:  # "adaptive" is BetaScheduleCallback's (it needs outcomes)
             raise ValueError(f"demo_beta_schedule must be one of {TIME_SCHEDULES}, got {demo_beta_schedule!r}")
