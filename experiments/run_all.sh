@@ -250,9 +250,10 @@ for ES in 900000 950000; do
     --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 --expert-seed 1 --final-lr 0 --eval-seed $ES --out $O3
 done
 # ... and the same run with a larger student budget, 60 k steps (the experts took 80 k together); run on another
-# machine, so the seed-1 experts, their evaluations and the guides' are made again in the new folder
+# machine, so the seed-1 experts, their evaluations and the guides' are made again in the new folder; a third set of
+# evaluation episodes (seeds from 1 000 000), decided after the first two put one cell at the bar
 O4=experiments/out/distill_e1_l2floor_lr0_60k
-for ES in 900000 950000; do
+for ES in 900000 950000 1000000; do
   $PY experiments/distill.py --expert-steps 40000 --distill-steps 60000 --decay-steps 10000 --adaptive --per-level \
     --reversible --level-balance --final-beta 0.25 --level-final-beta 2=1.0 --level3-guide consistent_flanking \
     --seeds 0 1 2 3 --episodes 500 --sampled-only --workers 2 --expert-seed 1 --final-lr 0 --eval-seed $ES --out $O4
