@@ -298,3 +298,11 @@ $PY experiments/final_eval.py experiments/out/start3_160k_share --levels 3 --epi
   $PY experiments/report.py --claims experiments/out/start3_160k_models experiments/out/start3_160k_share; } \
   > experiments/out/start3_160k_share/tables.md
 $PY experiments/level3_diagnosis.py curves experiments/out/start3_160k_share --out experiments/out/start3_160k_share
+# ... and the reversible arm and the baseline with the learning rate annealed to 0 for both (lin_1e-3), same measure
+$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants baseline \
+  consistent_reversible_20k --initial-levels 3 --checkpoint-every 10000 --save-models \
+  --hyperparams learning_rate:lin_1e-3 --out experiments/out/start3_160k_lr0
+$PY experiments/final_eval.py experiments/out/start3_160k_lr0 --levels 3 --episodes 400 --workers 2
+{ $PY experiments/report.py --level3 experiments/out/start3_160k_lr0
+  $PY experiments/report.py --claims experiments/out/start3_160k_lr0; } > experiments/out/start3_160k_lr0/tables.md
+$PY experiments/level3_diagnosis.py curves experiments/out/start3_160k_lr0 --out experiments/out/start3_160k_lr0
