@@ -157,11 +157,19 @@ def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
         name = r["variant"] if len(budgets[r["variant"]]) == 1 else f"{r['variant']} @ {int(r['timesteps']) // 1000} k"
         if r.get("initial_levels"):
             name += f" (start {r['initial_levels']})"
+        if _overrides(r):  # `compare --hyperparams` / policy kwargs: another configuration of the arm, never merged
+            name += " {" + ", ".join(f"{k}={v}" for k, v in _overrides(r)) + "}"
         folder = Path(r["_record"]).parent
         if owner.setdefault(name, folder) != folder:
             name += f" [{label[folder]}]"
         arms.setdefault(name, {})[int(r["seed"])] = r
     return arms
+
+
+def _overrides(run: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+    """The hyperparameters and policy kwargs the run was given over its arm's config (``compare --hyperparams``)."""
+    given = {**(run.get("hyperparams_override") or {}), **(run.get("policy_kwargs_override") or {})}
+    return tuple(sorted((str(k), str(v)) for k, v in given.items()))
 
 
 def _evaluated(run: dict[str, Any], level: int = 3) -> dict[str, Any] | None:
@@ -199,8 +207,15 @@ def _folder(group: dict[int, dict[str, Any]]) -> Path:
 
 
 def _pick(arms: dict[str, dict[int, dict[str, Any]]], names: list[str], arm: str) -> str:
-    """Of several equally good baselines, the one recorded in ``arm``'s folder (the same install), else the first."""
-    return next((n for n in names if _folder(arms[n]) == _folder(arms[arm])), names[0])
+    """Of several equally good baselines, the one run with ``arm``'s overrides (the same hyperparameters) and in its
+    folder (the same install), else the one with its overrides, else the one in its folder, else the first."""
+    group = arms[arm]
+
+    def same_overrides(n: str) -> bool:
+        return _overrides(next(iter(arms[n].values()))) == _overrides(next(iter(group.values())))
+
+    ranked = sorted(names, key=lambda n: (not same_overrides(n), _folder(arms[n]) != _folder(group)))
+    return ranked[0]
 
 
 def _reference(arms: dict[str, dict[int, dict[str, Any]]], arm: str, baseline: str) -> str | None:

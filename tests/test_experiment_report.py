@@ -167,3 +167,27 @@ def test_final_eval_measures_every_kept_model_once(tmp_path: Path, capsys: pytes
     assert "iobc_s0.zip: level 1 " in capsys.readouterr().out
     with pytest.raises(SystemExit):
         final_eval.main([str(tmp_path), "--episodes", "0"])
+
+
+def test_runs_given_other_hyperparameters_are_another_arm_with_their_own_baseline(tmp_path: Path) -> None:
+    """`compare --hyperparams` runs of a variant are never merged with its plain runs, and each is compared with the
+    baseline run with the same overrides, even from another folder (here: the annealed baseline is the weaker one)."""
+    plain, annealed, arm_only = tmp_path / "plain", tmp_path / "annealed", tmp_path / "arm_only"
+    for folder in (plain, annealed, arm_only):
+        folder.mkdir()
+    lr = {"hyperparams_override": {"learning_rate": "lin_1e-3"}}
+    for seed in range(3):
+        _run(plain, "baseline", seed, {1: 0, 2: 0, 3: 0, 4: 40_000}, 0.8, start=3)
+        _run(plain, "iobc", seed, {1: 0, 2: 0, 3: 0, 4: 20_000}, 0.7, start=3)
+        _run(annealed, "baseline", seed, {1: 0, 2: 0, 3: 0, 4: 60_000}, 0.5, start=3)
+        _run(arm_only, "iobc", seed, {1: 0, 2: 0, 3: 0, 4: 12_000}, 0.7, start=3)  # its baseline is in `annealed`
+        for path in (annealed / f"baseline_s{seed}_start3.json", arm_only / f"iobc_s{seed}_start3.json"):
+            path.write_text(json.dumps({**json.loads(path.read_text()), **lr}))
+
+    def cells(text: str, arm: str) -> list[str]:
+        return [c.strip() for c in next(ln for ln in text.splitlines() if ln.startswith(f"| {arm} |")).split("|")[1:-1]]
+
+    text = report.level3_table([plain, annealed, arm_only])
+    assert cells(text, "iobc (start 3)")[3] == "0.50" and cells(text, "iobc (start 3)")[5].startswith("0 of 3")
+    annealed_arm = cells(text, "iobc (start 3) {learning_rate=lin_1e-3}")
+    assert annealed_arm[3] == "0.20" and annealed_arm[5].startswith("3 of 3")  # 12 k / 60 k; 0.7 above 0.5
