@@ -90,6 +90,12 @@ def level_match(
     }
 
 
+def is_finite_non_negative(value: Any) -> bool:
+    """Whether ``value`` is a real number, finite and >= 0: what every β must be. A bool is not (a YAML ``yes`` is
+    ``True``, an int), nor is a string (it would reach ``math.isfinite``'s TypeError)."""
+    return not isinstance(value, bool) and isinstance(value, numbers.Real) and math.isfinite(value) and float(value) >= 0
+
+
 def check_level_beta(level_beta: Any, name: str = "iobc_level_beta") -> dict[int, float] | None:
     """A per-level β table (``iobc_level_beta``, ``level_final_beta``) as ``{level: β}`` with levels >= 1 and finite
     β >= 0 (``None`` stays ``None``), or a ValueError that names ``name`` and the bad entry. Levels may be strings of
@@ -110,7 +116,7 @@ def check_level_beta(level_beta: Any, name: str = "iobc_level_beta") -> dict[int
             raise ValueError(f"{name}: levels must be integers >= 1, got {level!r}")
         if key in checked:
             raise ValueError(f"{name}: level {key} is named twice ({level!r})")
-        if isinstance(beta, bool) or not isinstance(beta, numbers.Real) or not math.isfinite(float(beta)) or beta < 0:
+        if not is_finite_non_negative(beta):
             raise ValueError(f"{name}[{level!r}] must be a finite number >= 0, got {beta!r}")
         checked[key] = float(beta)
     return checked
@@ -264,9 +270,7 @@ class BetaScheduleCallback(BaseCallback):
         if isinstance(decay_steps, bool) or not isinstance(decay_steps, int | float) or int(decay_steps) <= 0:
             raise ValueError(f"decay_steps must be a positive number of environment steps, got {decay_steps!r}")
         for name, value in (("initial_beta", initial_beta), ("final_beta", final_beta)):
-            if value is not None and (
-                isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or value < 0
-            ):  # a YAML "yes" is True, which is an int
+            if value is not None and not is_finite_non_negative(value):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if initial_beta is not None and final_beta > initial_beta:
             raise ValueError(f"final_beta={final_beta!r} must not exceed initial_beta={initial_beta!r}: β decays toward it")

@@ -43,7 +43,6 @@ adds it to its loss; the feed-forward hook joins its gradient exactly as the gui
 
 from __future__ import annotations
 
-import numbers
 import warnings
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping
@@ -55,7 +54,7 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 
-from sb3_iobc.callbacks import TIME_SCHEDULES, beta_at, check_level_beta
+from sb3_iobc.callbacks import TIME_SCHEDULES, beta_at, check_level_beta, is_finite_non_negative
 from sb3_iobc.common import distributed
 from sb3_iobc.common.demonstrations import Demonstrations, DemonstrationSampler, demonstration_log_prob
 from sb3_iobc.common.guides import as_action_space_element
@@ -157,8 +156,7 @@ class IOBCMixin:
         **kwargs: Any,
     ) -> None:
         for name, value in (("iobc_beta", iobc_beta), ("demo_beta", demo_beta), ("demo_beta_final", demo_beta_final)):
-            # A YAML "yes" is True (an int) and a string would reach np.isfinite: both named here instead.
-            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value) or value < 0:
+            if not is_finite_non_negative(value):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if demo_beta_schedule not in TIME_SCHEDULES:  # "adaptive" is BetaScheduleCallback's (it needs outcomes)
             raise ValueError(f"demo_beta_schedule must be one of {TIME_SCHEDULES}, got {demo_beta_schedule!r}")
