@@ -39,13 +39,17 @@ def _at(run: dict[str, Any], share: float, key: str) -> float | None:
     return run["rows"][-1][key] if run["rows"] else None
 
 
+def _unique_folders(folders: list[Path]) -> list[Path]:
+    """The folders by their resolved paths, in order, each once (two spellings of one path are one folder)."""
+    return list(dict.fromkeys(Path(f).resolve() for f in folders))
+
+
 def _load_runs(folders: list[Path]) -> list[dict[str, Any]]:
-    """The finished compare runs (``<variant>_s<seed>[...].json``) of the folders, each with its file as ``_record``; a
-    folder named twice (two spellings of one path) is read once."""
+    """The finished compare runs (``<variant>_s<seed>[...].json``) of the folders (:func:`_unique_folders`), each with
+    its file as ``_record``."""
     from sb3_iobc.app.compare.summary import run_records  # here: the package's import is not needed for the tables
 
-    unique = list(dict.fromkeys(Path(f).resolve() for f in folders))
-    return [{**json.loads(p.read_text()), "_record": str(p)} for f in unique for p in run_records(f)]
+    return [{**json.loads(p.read_text()), "_record": str(p)} for f in _unique_folders(folders) for p in run_records(f)]
 
 
 def table(folder: Path) -> str:
@@ -145,7 +149,7 @@ def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
     and one that a later folder recorded again too (``name [folder]``: the same arm run again, never merged; so the
     seeds of one arm split over two folders are two arms; a folder is named by its path where two share a name)."""
     runs = _load_runs(folders)
-    unique = list(dict.fromkeys(Path(f).resolve() for f in folders))  # as _load_runs reads them
+    unique = _unique_folders(folders)
     names = [f.name for f in unique]
     label = {f: f.name if names.count(f.name) == 1 else str(f) for f in unique}
     budgets: dict[str, set[int]] = {}
@@ -157,8 +161,8 @@ def _arms(folders: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
         name = r["variant"] if len(budgets[r["variant"]]) == 1 else f"{r['variant']} @ {int(r['timesteps']) // 1000} k"
         if r.get("initial_levels"):
             name += f" (start {r['initial_levels']})"
-        if _overrides(r):  # `compare --hyperparams` / policy kwargs: another configuration of the arm, never merged
-            name += " {" + ", ".join(f"{k}={v}" for k, v in _overrides(r)) + "}"
+        if overrides := _overrides(r):  # `compare --hyperparams` / policy kwargs: another configuration, never merged
+            name += " {" + ", ".join(f"{k}={v}" for k, v in overrides) + "}"
         folder = Path(r["_record"]).parent
         if owner.setdefault(name, folder) != folder:
             name += f" [{label[folder]}]"
@@ -206,16 +210,15 @@ def _folder(group: dict[int, dict[str, Any]]) -> Path:
     return Path(next(iter(group.values()))["_record"]).parent
 
 
+def _configuration(group: dict[int, dict[str, Any]]) -> tuple[tuple[str, str], ...]:
+    return _overrides(next(iter(group.values())))
+
+
 def _pick(arms: dict[str, dict[int, dict[str, Any]]], names: list[str], arm: str) -> str:
     """Of several equally good baselines, the one run with ``arm``'s overrides (the same hyperparameters) and in its
     folder (the same install), else the one with its overrides, else the one in its folder, else the first."""
     group = arms[arm]
-
-    def same_overrides(n: str) -> bool:
-        return _overrides(next(iter(arms[n].values()))) == _overrides(next(iter(group.values())))
-
-    ranked = sorted(names, key=lambda n: (not same_overrides(n), _folder(arms[n]) != _folder(group)))
-    return ranked[0]
+    return min(names, key=lambda n: (_configuration(arms[n]) != _configuration(group), _folder(arms[n]) != _folder(group)))
 
 
 def _reference(arms: dict[str, dict[int, dict[str, Any]]], arm: str, baseline: str) -> str | None:

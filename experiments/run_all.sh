@@ -16,10 +16,18 @@ ablations() {
   $PY -m sb3_iobc.app.compare --timesteps 20000 --seeds 0 1 2 --workers 2 --variants decay_short decay_long beta_high beta_low \
     --checkpoint-every 5000 --out "experiments/out/ablations_spatial_head$1"
 }
-# One compare folder's level-3 tables (report.py --level3 and --claims into tables.md) and level-3 curves. $1: the folder.
+# One compare folder's level-3 tables (report.py --level3 and --claims into tables.md) and level-3 curves. $1: the
+# folder; any further arguments: earlier folders whose arms the tables show beside it (named first, as report.py reads).
 level3_report() {
-  { $PY experiments/report.py --level3 "$1"; $PY experiments/report.py --claims "$1"; } > "$1/tables.md"
-  $PY experiments/level3_diagnosis.py curves "$1" --out "$1"
+  local out="$1"; shift
+  { $PY experiments/report.py --level3 "$@" "$out"; $PY experiments/report.py --claims "$@" "$out"; } > "$out/tables.md"
+  $PY experiments/level3_diagnosis.py curves "$out" --out "$out"
+}
+# The same after playing every model the folder kept on level 3 for 400 episodes (experiments/final_eval.py), so the
+# tables carry the keep test on the final policies. Arguments as level3_report's.
+final_level3_report() {
+  $PY experiments/final_eval.py "$1" --levels 3 --episodes 400 --workers 2
+  level3_report "$@"
 }
 # Each folder holds the runs made at the commit in its name (no name: before 6d35bb7). Later commits play different
 # episodes or draw a different random stream, so a folder is reproduced by running this at its commit; at any other
@@ -273,36 +281,22 @@ level3_report experiments/out/start1_200k
 # into its own folder; its tables against start1_200k's baseline and uncapped arm
 $PY -m sb3_iobc.app.compare --timesteps 200000 --seeds 0 1 2 3 4 --workers 2 --variants consistent_reversible_20k \
   --initial-levels 1 --checkpoint-every 10000 --out experiments/out/start1_200k_capped
-{ $PY experiments/report.py --level3 experiments/out/start1_200k experiments/out/start1_200k_capped
-  $PY experiments/report.py --claims experiments/out/start1_200k experiments/out/start1_200k_capped; } \
-  > experiments/out/start1_200k_capped/tables.md
-$PY experiments/level3_diagnosis.py curves experiments/out/start1_200k_capped --out experiments/out/start1_200k_capped
+level3_report experiments/out/start1_200k_capped experiments/out/start1_200k
 # Issue #21 §1: the 3-level start at 160 k again (baseline and the reversible arm, its clock capped) with every
 # trained model kept, and each final policy played on level 3 for 400 episodes (sampled actions) for the keep bar;
 # the tables against the earlier folder's runs too (its arms named [start3_160k_models] here)
 $PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants baseline \
   consistent_reversible_20k --initial-levels 3 --checkpoint-every 10000 --save-models --out experiments/out/start3_160k_models
-$PY experiments/final_eval.py experiments/out/start3_160k_models --levels 3 --episodes 400 --workers 2
-{ $PY experiments/report.py --level3 experiments/out/start3_160k experiments/out/start3_160k_models
-  $PY experiments/report.py --claims experiments/out/start3_160k experiments/out/start3_160k_models; } \
-  > experiments/out/start3_160k_models/tables.md
-$PY experiments/level3_diagnosis.py curves experiments/out/start3_160k_models --out experiments/out/start3_160k_models
+final_level3_report experiments/out/start3_160k_models experiments/out/start3_160k
 # ... and the lever that left: the same reversible arm with the guided levels kept at 70 % of the episodes once level 4
 # opens (consistent_reversible_20k_share), beside a baseline of the same machine (a new machine replays the recorded
 # runs for about 20 rollouts only), every model kept and measured on level 3
 $PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants baseline \
   consistent_reversible_20k_share --initial-levels 3 --checkpoint-every 10000 --save-models \
   --out experiments/out/start3_160k_share
-$PY experiments/final_eval.py experiments/out/start3_160k_share --levels 3 --episodes 400 --workers 2
-{ $PY experiments/report.py --level3 experiments/out/start3_160k_models experiments/out/start3_160k_share
-  $PY experiments/report.py --claims experiments/out/start3_160k_models experiments/out/start3_160k_share; } \
-  > experiments/out/start3_160k_share/tables.md
-$PY experiments/level3_diagnosis.py curves experiments/out/start3_160k_share --out experiments/out/start3_160k_share
+final_level3_report experiments/out/start3_160k_share experiments/out/start3_160k_models
 # ... and the reversible arm and the baseline with the learning rate annealed to 0 for both (lin_1e-3), same measure
 $PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants baseline \
   consistent_reversible_20k --initial-levels 3 --checkpoint-every 10000 --save-models \
   --hyperparams learning_rate:lin_1e-3 --out experiments/out/start3_160k_lr0
-$PY experiments/final_eval.py experiments/out/start3_160k_lr0 --levels 3 --episodes 400 --workers 2
-{ $PY experiments/report.py --level3 experiments/out/start3_160k_lr0
-  $PY experiments/report.py --claims experiments/out/start3_160k_lr0; } > experiments/out/start3_160k_lr0/tables.md
-$PY experiments/level3_diagnosis.py curves experiments/out/start3_160k_lr0 --out experiments/out/start3_160k_lr0
+final_level3_report experiments/out/start3_160k_lr0
