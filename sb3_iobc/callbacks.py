@@ -190,7 +190,8 @@ class BetaScheduleCallback(BaseCallback):
     **Adaptive** (``schedule="adaptive"``, performance matching): the linear schedule's clock runs only while the agent
     wins its guided levels about as often as their guides do. At the end of every rollout the agent's windowed win rate
     on each guided level it has played is compared with the guide's own win rate (``guide_win_rates``, measured
-    beforehand: ``python -m rule_agents.evaluate``); when every such level reaches ``match_ratio`` times its guide's
+    beforehand: ``python -m rule_agents.evaluate``; on a level guided by a copy of the agent's own policy, the copy's
+    rate, :meth:`target_win_rates`); when every such level reaches ``match_ratio`` times its guide's
     rate (:func:`guide_match`), the rollout's env steps are added to the matched steps ``m``, and β =
     ``initial + (final - initial) · min(m / decay_steps, 1)``. So β never rises (but see ``reversible``), stays in
     [``final``, ``initial``], reaches ``final`` after ``decay_steps`` matched steps, and holds while the agent is still
@@ -374,6 +375,16 @@ class BetaScheduleCallback(BaseCallback):
             own = check_level_beta(getattr(self.model, "iobc_level_beta", None)) or {}
             self.model.iobc_level_beta = {**own, **self.current_level_beta()}  # type: ignore[attr-defined]
 
+    def target_win_rates(self) -> dict[int, float]:
+        """``adaptive``: the win rate each watched level's agent is measured against: its guide's
+        (``guide_win_rates``), or, on a level the model guides with a copy of its own policy
+        (``model.level_guide_win_rates``, :meth:`~sb3_iobc.common.iobc.IOBCMixin.set_level_guide`), the copy's."""
+        own = getattr(self.model, "level_guide_win_rates", None) or {}
+        return {
+            level: rate if own.get(str(level)) is None else float(own[str(level)])
+            for level, rate in self.guide_win_rates.items()
+        }
+
     def windows(self) -> dict[int, list[float]]:
         """``adaptive``: the agent's recent outcomes per watched level (oldest first)."""
         return {int(k): v for k, v in self.state["windows"].items()}
@@ -418,11 +429,12 @@ class BetaScheduleCallback(BaseCallback):
             window.append(1.0 if won else 0.0)
             del window[: -self.window]
         windows = self.windows()
-        matched, ratios = guide_match(windows, self.guide_win_rates, self.match_ratio, self.min_episodes)
+        targets = self.target_win_rates()
+        matched, ratios = guide_match(windows, targets, self.match_ratio, self.min_episodes)
         now = int(self.model.num_timesteps)  # global in a data-parallel run, complete at the rollout's end
         before = self.current_beta()
         elapsed = max(0, now - int(state["checked_at"]))
-        verdicts = level_match(windows, self.guide_win_rates, self.match_ratio, self.min_episodes)
+        verdicts = level_match(windows, targets, self.match_ratio, self.min_episodes)
         below = {level for level, ok in verdicts.items() if not ok and len(windows.get(level) or ()) >= self.min_episodes}
         state["matched_steps"] = self._moved_clock(int(state["matched_steps"]), matched, bool(below), elapsed)
         if self.per_level:
@@ -562,6 +574,12 @@ class CurriculumCallback(BaseCallback):
     :param guided_share: if set, the probability mass of the guided levels once unguided ones are unlocked
     :param confidence: one-sided confidence of the promotion's Wilson lower bound, in [0.5, 1); 0.5 promotes on the
         windowed mean alone
+    :param self_guide_levels: levels whose guide becomes the agent's own policy once the curriculum promotes past
+        them: at the end of the rollout in which level K unlocked level K+1, an IOBC model's
+        :meth:`~sb3_iobc.common.iobc.IOBCMixin.set_level_guide` copies the policy as level K's guide, with the
+        win rate of the window that promoted it (a consolidation guide: what the agent had when it passed, against
+        forgetting it while the later levels train). Only promotions count: levels open from the start are never
+        handed over. Default: none
     :param level_key: info key of the episode's level
     :param success_key: info key of the episode's outcome
     :param verbose: 1 prints promotions
@@ -578,6 +596,7 @@ class CurriculumCallback(BaseCallback):
         guided_levels: tuple[int, ...] | list[int] | None = None,
         guided_share: float | None = None,
         confidence: float = 0.975,
+        self_guide_levels: tuple[int, ...] | list[int] | None = None,
         level_key: str = "level",
         success_key: str = "is_success",
         verbose: int = 0,
@@ -603,6 +622,13 @@ class CurriculumCallback(BaseCallback):
             raise ValueError(f"sampling must be one of {SAMPLINGS}, got {sampling!r}")
         if guided_share is not None and not 0.0 <= guided_share <= 1.0:
             raise ValueError(f"guided_share must be in [0, 1], got {guided_share}")
+        levels = () if self_guide_levels is None else self_guide_levels
+        if isinstance(levels, str | bytes) or not isinstance(levels, tuple | list):
+            raise ValueError(f"self_guide_levels must be a list of levels, got {self_guide_levels!r}")
+        bad = [k for k in levels if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1]
+        if bad or len(set(levels)) != len(levels):
+            raise ValueError(f"self_guide_levels must be distinct levels (integers >= 1), got {self_guide_levels!r}")
+        self.self_guide_levels = tuple(sorted(int(k) for k in levels))
         self._num_levels_arg = None if num_levels is None else int(num_levels)
         self._guided_levels_arg = None if guided_levels is None else tuple(int(k) for k in guided_levels)
         # Set at _init_callback from the arguments or the env; until then the library assumes nothing about the env.
@@ -681,6 +707,17 @@ class CurriculumCallback(BaseCallback):
             self.guided_levels = found[1] if found is not None else ()
         if not 1 <= self.initial_levels <= self.num_levels:
             raise ValueError(f"initial_levels must be in 1..num_levels={self.num_levels}, got {self.initial_levels}")
+        never = [k for k in self.self_guide_levels if k >= self.num_levels]
+        if never:
+            raise ValueError(
+                f"self_guide_levels {never}: a level is handed over when the curriculum promotes past it, and "
+                f"level {self.num_levels} is the last"
+            )
+        if self.self_guide_levels and not callable(getattr(self.model, "set_level_guide", None)):
+            raise TypeError(
+                f"CurriculumCallback(self_guide_levels={list(self.self_guide_levels)}) needs an IOBC model "
+                f"(set_level_guide), got {type(self.model).__name__}"
+            )
 
     def probabilities(self) -> np.ndarray:
         return level_weights(self.max_level, self.sampling, self.guided_levels, self.guided_share, self.num_levels)
@@ -715,10 +752,12 @@ class CurriculumCallback(BaseCallback):
         """Per level, how often this step's action equalled the guide of the observation it was taken on.
 
         ``on_step`` runs right after ``env.step`` and before IOBCRecurrentPPO's ``_update_info_buffer``, so
-        ``model._last_guide`` is still the guide of the observation the actions were taken on; the step's info
+        ``model.guide_of_last_observation()`` is still the guide of the observation the actions were taken on (level
+        guides included, the same the buffer stores); the step's info
         carries that episode's level (a final info still names the finished episode's level).
         """
-        last = getattr(self.model, "_last_guide", None)
+        complete = getattr(self.model, "guide_of_last_observation", None)
+        last = complete() if callable(complete) else getattr(self.model, "_last_guide", None)
         actions = self.locals.get("actions")
         if last is None or actions is None:
             return
@@ -753,6 +792,7 @@ class CurriculumCallback(BaseCallback):
         if wins >= self._required[n]:
             state["max_level"] = top + 1
             state["reached_at"][str(top + 1)] = int(self.num_timesteps)
+            state.setdefault("passed_with", {})[key] = [wins, n]  # the promoting window: wins of n
             window.clear()  # stale wins must not promote twice
             if self.verbose and distributed.is_main_process():
                 print(
@@ -805,8 +845,25 @@ class CurriculumCallback(BaseCallback):
     def _on_rollout_end(self) -> None:
         if self._pending is not None:
             self._record_every_ranks_episodes()
+        self._hand_over_passed_levels()
         self._log()
         self._log_guide_agreement()
+
+    def _hand_over_passed_levels(self) -> None:
+        """``self_guide_levels``: the policy as the guide of each such level passed since the last rollout's end
+        (before ``train()``: the policy that played the promoting episodes)."""
+        model: Any = self.model
+        passed = self.state.get("passed_with", {})
+        for level in self.self_guide_levels:
+            key = str(level)
+            if key in passed and key not in model.level_guide_win_rates:
+                wins, n = passed[key]
+                model.set_level_guide(level, win_rate=wins / n)
+                if self.verbose and distributed.is_main_process():
+                    print(
+                        f"Curriculum: the policy that passed level {level} ({wins} of {n}) guides level {level} from "
+                        f"{self.num_timesteps} steps"
+                    )
 
     def _on_training_end(self) -> None:
         self._log()

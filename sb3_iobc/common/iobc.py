@@ -43,6 +43,7 @@ adds it to its loss; the feed-forward hook joins its gradient exactly as the gui
 
 from __future__ import annotations
 
+import copy
 import warnings
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping
@@ -120,6 +121,9 @@ class IOBCMixin:
         rollout, at most the dataset)
     :param demo_sequence_length: recurrent policies: ``None`` (default) trains on whole episodes from their start;
         ``L`` on chunks of L steps whose LSTM state is replayed from the episode start without gradient
+    :param level_guide_deterministic: for the levels guided by a frozen copy of the agent's own policy
+        (:meth:`set_level_guide`): the copy's most likely action (``True``) or, by default, a sampled one (the
+        distribution that earned the win rate the copy was taken at)
     """
 
     # Set by the SB3 algorithm this is mixed into.
@@ -153,6 +157,7 @@ class IOBCMixin:
         demo_beta_final: float = 0.0,
         demo_batch_size: int | None = None,
         demo_sequence_length: int | None = None,
+        level_guide_deterministic: bool = False,
         **kwargs: Any,
     ) -> None:
         for name, value in (("iobc_beta", iobc_beta), ("demo_beta", demo_beta), ("demo_beta_final", demo_beta_final)):
@@ -166,6 +171,8 @@ class IOBCMixin:
                 f"steps, got {demo_beta_decay_steps!r}"
             )
         iobc_level_balance = _checked_level_balance(iobc_level_balance)
+        if not isinstance(level_guide_deterministic, bool | np.bool_):
+            raise TypeError(f"level_guide_deterministic must be True or False, got {level_guide_deterministic!r}")
         for name, size in (("demo_batch_size", demo_batch_size), ("demo_sequence_length", demo_sequence_length)):
             if size is not None and (isinstance(size, bool) or int(size) <= 0):
                 raise ValueError(f"{name} must be None or a positive number of steps, got {size!r}")
@@ -190,6 +197,13 @@ class IOBCMixin:
         self._guide_arrival_checked = False
         self._level_arrival_checked = False
         self._other_ranks_envs = 0  # data parallel: env steps the other ranks add per step (docs/distributed.md)
+        self.level_guide_deterministic = bool(level_guide_deterministic)
+        self.level_guide_win_rates: dict[str, float | None] = {}
+        """The levels guided by a frozen copy of the agent's policy (:meth:`set_level_guide`), with the win rate it
+        was taken at (``None``: not given); saved with the model, the copies' weights beside the policy's."""
+        self.level_guide_policies = th.nn.ModuleDict()
+        self._level_guide_states: tuple[np.ndarray, np.ndarray] | None = None
+        self._last_guide_complete = False  # whether _last_guide already holds the level guides' actions
         super().__init__(*args, **kwargs)
         if demonstrations is not None:
             self.set_demonstrations(demonstrations)
@@ -201,6 +215,12 @@ class IOBCMixin:
         # load(..., iobc_level_balance=...) skips __init__: checked again here
         self.iobc_level_balance = _checked_level_balance(getattr(self, "iobc_level_balance", False))
         super()._setup_model()  # type: ignore[misc]
+        # A loaded model names its level guides in its data; their weights arrive with the policy's (set_parameters).
+        rates = getattr(self, "level_guide_win_rates", None) or {}
+        self.level_guide_win_rates = {}
+        self.level_guide_policies = th.nn.ModuleDict()
+        for key, rate in rates.items():
+            self._add_level_guide(info_level(key), None if rate is None else float(rate))
 
     def _setup_learn(
         self,
@@ -231,6 +251,7 @@ class IOBCMixin:
         """Read the guides of the observations that the last ``env.reset()`` returned (its base VecEnv's reset infos)."""
         assert self.env is not None
         self._last_guide = self._guides_from_infos(self.env.unwrapped.reset_infos, np.ones(self.env.num_envs, dtype=bool))
+        self._last_guide_complete = False
 
     # ------------------------------------------------------------------ the guide channel
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
@@ -240,12 +261,15 @@ class IOBCMixin:
         self.num_timesteps += self._other_ranks_envs  # the step count is global: the other ranks stepped as many envs
         if dones is None or self._last_guide is None:
             return
-        self.rollout_buffer.stage_guide(*self._last_guide)
+        staged = self.guide_of_last_observation()
+        assert staged is not None
+        self.rollout_buffer.stage_guide(*staged)
         self._last_guide = self._guides_from_infos(infos, dones)
+        self._last_guide_complete = False
 
     def _guides_from_infos(self, infos: Any, dones: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Guide actions, has-guide flags and levels (0 where the info names none) for the observations the VecEnv
-        just returned.
+        """Guide actions, has-guide flags and levels (0 where the info names none; also for observations without a
+        guide, so that :meth:`set_level_guide`'s guides can be routed) for the observations the VecEnv just returned.
 
         After an auto-reset the observation is the new episode's first one, so its guide is in the reset info
         of the BASE VecEnv (wrappers such as VecMonitor/VecNormalize keep stale ``reset_infos`` of their own).
@@ -259,10 +283,12 @@ class IOBCMixin:
         reset_infos = self.env.unwrapped.reset_infos
         for i in range(n):
             info = reset_infos[i] if dones[i] else infos[i]
-            raw = info.get(self.guide_key) if isinstance(info, dict) else None
-            if raw is None:
+            if not isinstance(info, dict):
                 continue
             levels[i] = info_level(info.get(self.guide_level_key))
+            raw = info.get(self.guide_key)
+            if raw is None:
+                continue
             action = self._check_guide(raw)
             if action is None:
                 self._invalid_guides += 1
@@ -315,6 +341,107 @@ class IOBCMixin:
         (:func:`~sb3_iobc.common.guides.as_action_space_element`: Box bounds included, strings never)."""
         action = as_action_space_element(raw, self.action_space)
         return None if action is None else action.astype(np.float32).reshape(-1)
+
+    # ------------------------------------------------------------------ the agent's own policy as a level's guide
+    def set_level_guide(self, level: int, win_rate: float | None = None) -> None:
+        """Guide ``level``'s episodes from now on with a frozen copy of the current policy, instead of the env's guide.
+
+        A consolidation guide for a level the agent has passed (``CurriculumCallback(self_guide_levels=...)`` calls
+        it when the curriculum promotes past the level): the agent's policy at the pass, which the later levels'
+        training may pull away from, becomes the level's guide. Each observation of an episode on ``level`` (read
+        from ``info[guide_level_key]``) gets the copy's action for it as its guide action, in place of whatever the
+        env's guide sent; the copy's recurrent state is carried per env, starting from the agent's own, and reset at
+        each episode start. β stays whatever the schedule makes it (with an adaptive ``BetaScheduleCallback``, the
+        level's target becomes ``win_rate``).
+
+        The copy is saved with the model (its weights beside the policy's) and ``level_guide_win_rates`` names it.
+
+        :param level: the level (>= 1) to guide; a level already guided by a copy gets the current policy instead
+        :param win_rate: the win rate the policy had on the level when copied (the curriculum's pass window), the
+            target of an adaptive β for the level; ``None``: not known (the β rule keeps the env guide's rate)
+        """
+        if isinstance(level, bool) or not isinstance(level, int | np.integer) or level < 1:
+            raise ValueError(f"set_level_guide: level must be an integer >= 1, got {level!r}")
+        if win_rate is not None and (not is_finite_non_negative(win_rate) or not 0.0 < float(win_rate) <= 1.0):
+            raise ValueError(f"set_level_guide: win_rate must be in (0, 1] or None, got {win_rate!r}")
+        self._add_level_guide(int(level), None if win_rate is None else float(win_rate))
+        self.level_guide_policies[str(int(level))].load_state_dict(self.policy.state_dict())
+        # The copy's ongoing episodes go on from the agent's own state, which is the copy's (the same weights).
+        agent, mine = getattr(self, "_last_lstm_states", None), self._level_guide_states
+        if agent is not None and mine is not None and mine[0].shape == tuple(agent.pi[0].shape):
+            rows = slice(None) if self._last_guide is None else np.flatnonzero(self._last_guide[2] == int(level))
+            mine[0][:, rows], mine[1][:, rows] = agent.pi[0].cpu().numpy()[:, rows], agent.pi[1].cpu().numpy()[:, rows]
+
+    def _add_level_guide(self, level: int, win_rate: float | None) -> None:
+        """A frozen copy of the policy's architecture as ``level``'s guide (weights: the caller's to load)."""
+        if level < 1:
+            raise ValueError(f"level_guide_win_rates: levels must be integers >= 1, got {level!r}")
+        guide = copy.deepcopy(self.policy)
+        guide.optimizer = None  # the copy never trains: no optimizer state to carry
+        guide.requires_grad_(False)
+        if hasattr(guide, "_missing_encoder_weights"):  # its weights always come from a state dict, never the file
+            guide._missing_encoder_weights = None
+        self.level_guide_policies[str(level)] = guide
+        self.level_guide_win_rates[str(level)] = win_rate
+        self._last_guide_complete = False
+        if self._level_guide_states is None:
+            self._level_guide_states = self._fresh_level_guide_states()
+
+    def _fresh_level_guide_states(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Zero recurrent states of the copies for every env (the agent's, where it has them); ``None``: not recurrent."""
+        lstm = getattr(self.policy, "lstm_actor", None)
+        if lstm is None:
+            return None
+        states = getattr(self, "_last_lstm_states", None)
+        if states is not None:
+            return states.pi[0].cpu().numpy().copy(), states.pi[1].cpu().numpy().copy()
+        n_envs = self.env.num_envs if self.env is not None else 1
+        shape = (lstm.num_layers, n_envs, lstm.hidden_size)
+        return np.zeros(shape, dtype=np.float32), np.zeros(shape, dtype=np.float32)
+
+    def guide_of_last_observation(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Guide actions, has-guide flags and levels for the observation the agent acts on now (``_last_obs``).
+
+        The env's guides, with the level guides of :meth:`set_level_guide` in place on their levels. Computed once
+        per observation (the copies' states advance once), so the guide-agreement count and the buffer see the same.
+        """
+        guide = self._last_guide
+        if guide is None or self._last_guide_complete or not len(self.level_guide_policies):
+            return guide
+        self._last_guide_complete = True
+        guides, flags, levels = (np.array(part, copy=True) for part in guide)
+        for key, policy in self.level_guide_policies.items():
+            rows = np.flatnonzero(levels == int(key))
+            if rows.size:
+                guides[rows], flags[rows] = self._level_guide_actions(policy, rows), 1.0
+        self._last_guide = (guides, flags, levels)
+        return self._last_guide
+
+    def _level_guide_actions(self, policy: Any, rows: np.ndarray) -> np.ndarray:
+        """The copy's actions for ``_last_obs``'s ``rows`` (flat, the buffer's layout), its states carried."""
+        obs = self._last_obs
+        obs = {key: value[rows] for key, value in obs.items()} if isinstance(obs, dict) else obs[rows]
+        starts = getattr(self, "_last_episode_starts", None)
+        starts = np.ones(rows.size, dtype=bool) if starts is None else np.asarray(starts)[rows]
+        deterministic = bool(getattr(self, "level_guide_deterministic", False))
+        states = self._level_guide_states
+        if getattr(policy, "lstm_actor", None) is None or states is None:
+            actions, _ = policy.predict(obs, deterministic=deterministic)
+        else:
+            if states[0].shape[1] != self.env.num_envs:  # another env count (set_env): the episodes start afresh
+                states = self._level_guide_states = self._fresh_level_guide_states()
+                assert states is not None
+            actions, (h, c) = policy.predict(
+                obs, state=(states[0][:, rows], states[1][:, rows]), episode_start=starts, deterministic=deterministic
+            )
+            states[0][:, rows], states[1][:, rows] = h, c
+        return np.asarray(actions, dtype=np.float32).reshape(rows.size, -1)
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        names, variables = super()._get_torch_save_params()  # type: ignore[misc]
+        if len(getattr(self, "level_guide_policies", ())):
+            names = [*names, "level_guide_policies"]
+        return names, variables
 
     # ------------------------------------------------------------------ demonstrations
     def set_demonstrations(self, demonstrations: Demonstrations | None) -> None:
@@ -490,6 +617,7 @@ class IOBCMixin:
     def _excluded_save_params(self) -> list[str]:
         own = ["_last_guide", "_invalid_guides", "_guide_arrival_checked", "_level_arrival_checked", "_other_ranks_envs"]
         own += ["demonstrations", "_demo_sampler", "_demo_source"]  # the dataset is never saved
+        own += ["level_guide_policies", "_level_guide_states", "_last_guide_complete"]  # weights: a tensor member
         return [*super()._excluded_save_params(), *own]  # type: ignore[misc]
 
     def save(self, path: Any, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None) -> None:

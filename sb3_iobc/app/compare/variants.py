@@ -107,6 +107,12 @@ EXTRA = (
             paper="IOBC as consistent_reversible_20k, with the guided levels 1-3 kept at 70 % of the episodes once "
                   "unguided levels open (level 3 at 35 % instead of 30 % / 20 %: the agent goes on learning the level "
                   "it passed early; not in the paper)"),
+    Variant("consistent_reversible_20k_self", "iobc_ppo_lstm", beta=2.0, env_kwargs=(("guides", CONSISTENT_GUIDES),),
+            beta_schedule=(*ADAPTIVE_SCHEDULE, ("decay_steps", 20000), ("per_level", True), ("reversible", True)),
+            curriculum=(("self_guide_levels", (3,)),),
+            paper="IOBC as consistent_reversible_20k, with level 3 guided after its pass by the agent's own policy at "
+                  "the pass (a frozen copy; its β's target the pass window's win rate, so β rises again when the agent "
+                  "falls below it; not in the paper)"),
     Variant("adaptive_consistent", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", CONSISTENT_GUIDES),),
             beta_schedule=ADAPTIVE_SCHEDULE,
             paper="IOBC as adaptive_beta, with level 3's consistent flanking guide as in iobc_consistent (not in the "
