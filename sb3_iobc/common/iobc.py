@@ -43,7 +43,6 @@ adds it to its loss; the feed-forward hook joins its gradient exactly as the gui
 
 from __future__ import annotations
 
-import copy
 import warnings
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping
@@ -376,11 +375,11 @@ class IOBCMixin:
         """A frozen copy of the policy's architecture as ``level``'s guide (weights: the caller's to load)."""
         if level < 1:
             raise ValueError(f"level_guide_win_rates: levels must be integers >= 1, got {level!r}")
-        guide = copy.deepcopy(self.policy)
+        # Rebuilt as BasePolicy.load rebuilds a saved policy (a deepcopy would also copy the tensors a policy caches
+        # from its last forward pass, which autograd refuses to copy).
+        guide = type(self.policy)(**self.policy._get_constructor_parameters()).to(self.policy.device)
         guide.optimizer = None  # the copy never trains: no optimizer state to carry
         guide.requires_grad_(False)
-        if hasattr(guide, "_missing_encoder_weights"):  # its weights always come from a state dict, never the file
-            guide._missing_encoder_weights = None
         self.level_guide_policies[str(level)] = guide
         self.level_guide_win_rates[str(level)] = win_rate
         self._last_guide_complete = False
