@@ -300,3 +300,9 @@ $PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --v
   consistent_reversible_20k --initial-levels 3 --checkpoint-every 10000 --save-models \
   --hyperparams learning_rate:lin_1e-3 --out experiments/out/start3_160k_lr0
 final_level3_report experiments/out/start3_160k_lr0
+# ... and the consolidation guide: the capped reversible arm with level 3 guided, once passed, by the agent's own
+# policy at the pass (consistent_reversible_20k_self), measured the same way; its baseline is start3_160k_share's
+# (this machine replayed that folder's baseline seed 0 exactly, all 625 rollouts)
+$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants consistent_reversible_20k_self \
+  --initial-levels 3 --checkpoint-every 10000 --save-models --out experiments/out/start3_160k_self
+final_level3_report experiments/out/start3_160k_self experiments/out/start3_160k_share

@@ -575,11 +575,12 @@ class CurriculumCallback(BaseCallback):
     :param confidence: one-sided confidence of the promotion's Wilson lower bound, in [0.5, 1); 0.5 promotes on the
         windowed mean alone
     :param self_guide_levels: levels whose guide becomes the agent's own policy once the curriculum promotes past
-        them: at the end of the rollout in which level K unlocked level K+1, an IOBC model's
-        :meth:`~sb3_iobc.common.iobc.IOBCMixin.set_level_guide` copies the policy as level K's guide, with the
-        win rate of the window that promoted it (a consolidation guide: what the agent had when it passed, against
-        forgetting it while the later levels train). Only promotions count: levels open from the start are never
-        handed over. Default: none
+        them: at the end of the rollout in which level K unlocked level K+1 (before that rollout's update), an IOBC
+        model's :meth:`~sb3_iobc.common.iobc.IOBCMixin.set_level_guide` copies the policy as level K's guide, with
+        the win rate of the window that promoted it (a consolidation guide: what the agent had when it passed,
+        against forgetting it while the later levels train). Only promotions count, so each level must be one the
+        curriculum can promote past: ``initial_levels`` (the highest level open at the start) or above, below the
+        last level. Default: none
     :param level_key: info key of the episode's level
     :param success_key: info key of the episode's outcome
     :param verbose: 1 prints promotions
@@ -707,11 +708,12 @@ class CurriculumCallback(BaseCallback):
             self.guided_levels = found[1] if found is not None else ()
         if not 1 <= self.initial_levels <= self.num_levels:
             raise ValueError(f"initial_levels must be in 1..num_levels={self.num_levels}, got {self.initial_levels}")
-        never = [k for k in self.self_guide_levels if k >= self.num_levels]
+        never = [k for k in self.self_guide_levels if not self.initial_levels <= k < self.num_levels]
         if never:
             raise ValueError(
-                f"self_guide_levels {never}: a level is handed over when the curriculum promotes past it, and "
-                f"level {self.num_levels} is the last"
+                f"self_guide_levels {never}: a level is handed over when the curriculum promotes past it, which it does "
+                f"from level initial_levels={self.initial_levels} to level {self.num_levels - 1} (level "
+                f"{self.num_levels} is the last; the levels below the start's highest are open and never promoted)"
             )
         if self.self_guide_levels and not callable(getattr(self.model, "set_level_guide", None)):
             raise TypeError(
@@ -851,7 +853,8 @@ class CurriculumCallback(BaseCallback):
 
     def _hand_over_passed_levels(self) -> None:
         """``self_guide_levels``: the policy as the guide of each such level passed since the last rollout's end
-        (before ``train()``: the policy that played the promoting episodes)."""
+        (before ``train()``: the policy of the rollout in which the level promoted; the window's earlier episodes
+        were played by earlier versions of it)."""
         model: Any = self.model
         passed = self.state.get("passed_with", {})
         for level in self.self_guide_levels:

@@ -587,6 +587,23 @@ def test_the_reversible_share_arm_is_the_reversible_arm_with_the_guided_share() 
     assert shared == plain
 
 
+def test_the_self_guided_arm_is_the_reversible_arm_with_level_3_handed_to_the_agent_at_its_pass() -> None:
+    """``consistent_reversible_20k_self`` changes one thing against ``consistent_reversible_20k``: the curriculum makes
+    the policy that passed level 3 its guide. So until level 3 is passed both are the same run."""
+
+    def hp(variant: str) -> dict[str, Any]:
+        return hyperparameters(RunSpec(variant, 0, 160000, ENV, "unused", initial_levels=3))
+
+    own, plain = hp("consistent_reversible_20k_self"), hp("consistent_reversible_20k")
+    curriculum = "sb3_iobc.callbacks.CurriculumCallback"
+    for config in (own, plain):
+        entry = next(e for e in config["callback"] if curriculum in e)
+        config["callback"] = [e for e in config["callback"] if e is not entry]
+        config["_curriculum"] = entry[curriculum]
+    assert own["_curriculum"].pop("self_guide_levels") == (3,) and "self_guide_levels" not in plain["_curriculum"]
+    assert own == plain
+
+
 def test_an_arm_whose_callback_is_missing_or_misnamed_is_refused(tmp_path, monkeypatch) -> None:
     """An arm's callback arguments are merged after the config check: a name its callback does not take, or an
     entry without that callback (they would be dropped without a word), are ConfigErrors naming the arm."""

@@ -70,6 +70,7 @@ def _flat(model: Any) -> th.Tensor:
 def _snapshot(model: Any) -> dict[str, Any]:
     return {
         "params": _flat(model),
+        "level_guide": th.cat([p.reshape(-1) for p in model.level_guide_policies["2"].parameters()]),
         "num_timesteps": model.num_timesteps,
         "beta": model.iobc_beta,
         "curriculum": model.curriculum_state,
@@ -94,8 +95,10 @@ def _job(rank: int, folder: Path) -> None:
     """One rank: train, check the gradient all-reduce, save (rank 0), then both ranks resume from the saved file."""
     seed = distributed.rank_seed(0, N_ENVS)
     model = _model(seed)
+    model.set_level_guide(2)  # a copy of this rank's initial weights, which differ from rank to rank (rank_seed)
+    result_before = th.cat([p.reshape(-1) for p in model.level_guide_policies["2"].parameters()]).clone()
     model.learn(ROLLOUTS * WORLD * N_ENVS * N_STEPS, callback=_callbacks())
-    result = {"trained": _snapshot(model), "seed": seed, "gradient": _gradient_check(model)}
+    result = {"trained": _snapshot(model), "seed": seed, "gradient": _gradient_check(model), "guide_taken": result_before}
     if distributed.is_main_process():
         model.save(folder / "model.zip")
     distributed.gather_objects(None)  # a barrier: the file is complete before anyone loads it
@@ -163,6 +166,17 @@ def test_weights_are_identical_on_every_rank(two_ranks: dict[str, Any]) -> None:
     assert two_ranks["ranks"][0]["seed"] == 0 and two_ranks["ranks"][1]["seed"] == N_ENVS  # the envs' seeds never overlap
     # ... and the weights moved: they are not just the broadcast initial ones.
     assert not th.equal(r0["params"], _flat(_model(0)))
+
+
+def test_a_level_guide_taken_before_learn_is_rank_0s_on_every_rank(two_ranks: dict[str, Any]) -> None:
+    """A copy of the policy taken before the first learn() holds each rank's own initial weights; learn() gives every
+    rank rank 0's, as it does the policy's, and the copy stays frozen (saved, and resumed on both ranks)."""
+    ranks = two_ranks["ranks"]
+    taken = [r["guide_taken"] for r in ranks]
+    assert not th.equal(taken[0], taken[1])  # the ranks' own initial weights
+    for r in ranks:
+        assert th.equal(r["trained"]["level_guide"], taken[0])
+        assert th.equal(r["resumed"]["level_guide"], taken[0])
 
 
 def test_the_averaged_gradient_is_the_mean_of_the_ranks_gradients(two_ranks: dict[str, Any]) -> None:

@@ -26,6 +26,8 @@ class TwoLevelMemoryEnv(gym.Env):
     """Episodes of 4 steps on level 1 or 2 (half each), random observations; level 1's come with the guide action 0,
     level 2's with none. Every info names the level."""
 
+    length = 4
+
     def __init__(self) -> None:
         self.observation_space = spaces.Box(0.0, 1.0, (2,), dtype=np.float32)
         self.action_space = spaces.Discrete(3)
@@ -45,7 +47,7 @@ class TwoLevelMemoryEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
         self._t += 1
-        done = self._t >= 4
+        done = self._t >= self.length
         info = {"level": self.level, "is_success": bool(action == 1)} if done else self._info()
         return self.np_random.random(2).astype(np.float32), float(action == 1), done, False, info
 
@@ -64,20 +66,21 @@ class _Rollout(BaseCallback):
         }
 
 
-def _model(**kwargs: Any) -> IOBCRecurrentPPO:
-    env = make_vec_env(TwoLevelMemoryEnv, n_envs=2, seed=0)
+def _model(env_class: type = TwoLevelMemoryEnv, **kwargs: Any) -> IOBCRecurrentPPO:
+    env = make_vec_env(env_class, n_envs=2, seed=0)
     kwargs = {"policy_kwargs": SMALL, **kwargs}
     return IOBCRecurrentPPO("MlpLstmPolicy", env, n_steps=32, batch_size=64, n_epochs=1, seed=0, **kwargs)
 
 
 def _replayed_guide_actions(
-    copy: Any, seen: dict[str, np.ndarray], level: int, carry: bool = True
+    copy: Any, seen: dict[str, np.ndarray], level: int, carry: bool = True, initial: Any = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """The copy's most likely actions replayed env by env over the rollout (its state carried through each episode on
-    ``level``; ``carry=False``: from a zero state at every step), beside the stored guide actions of those steps."""
+    ``level``, from ``initial`` (h, c) of every env or zeros; ``carry=False``: from a zero state at every step), beside
+    the stored guide actions of those steps."""
     replayed, stored = [], []
     for i in range(seen["observations"].shape[1]):
-        state = None
+        state = None if initial is None else (initial[0][:, i : i + 1], initial[1][:, i : i + 1])
         for t in range(seen["observations"].shape[0]):
             if seen["guide_levels"][t, i] != level:
                 continue
@@ -111,6 +114,80 @@ def test_a_level_guide_answers_the_copys_actions_on_its_level_only() -> None:
     assert len(set(stored)) > 1  # not a constant: the copy's answers depend on what it observes and remembers
     forgetful, _ = _replayed_guide_actions(model.level_guide_policies["2"], seen, level=2, carry=False)
     assert (forgetful != stored).any()  # ...and on the state it carried through the episode
+
+
+def test_a_copy_taken_mid_episode_goes_on_from_the_agents_state() -> None:
+    """Handed over between rollouts, the episodes already running on the level go on with the agent's LSTM state of
+    that moment (the state the agent itself would act on next), then each new episode from zeros."""
+
+    class FiveSteps(TwoLevelMemoryEnv):
+        length = 5
+
+    model = _model(FiveSteps, level_guide_deterministic=True, policy_kwargs={"lstm_hidden_size": 8, "net_arch": []})
+    model.set_level_guide(1)  # another level's copy first: the copies' states are kept for level 1's rows only
+    model.learn(64)  # 32 steps per env: every env is 2 steps into its 7th episode
+    starts = np.asarray(model._last_episode_starts)
+    assert not starts.any()
+    model.set_level_guide(2)
+    copy, generator = model.level_guide_policies["2"], th.Generator().manual_seed(1)
+    with th.no_grad():
+        copy.lstm_actor.weight_ih_l0.normal_(0.0, 3.0, generator=generator)
+        copy.action_net.weight.normal_(0.0, 10.0, generator=generator)
+    agent = tuple(t.cpu().numpy().copy() for t in model._last_lstm_states.pi)
+    on_2 = model._last_guide[2] == 2
+    assert on_2.any() and np.abs(agent[0][:, on_2]).max() > 0  # a running level-2 episode, a state to go on from
+    np.testing.assert_array_equal(model._level_guide_states[0][:, on_2], agent[0][:, on_2])
+    np.testing.assert_array_equal(model._level_guide_states[1][:, on_2], agent[1][:, on_2])
+    rollout = _Rollout()
+    model.learn(64, callback=rollout, reset_num_timesteps=False)
+    replayed, stored = _replayed_guide_actions(copy, rollout.seen, level=2, initial=agent)
+    np.testing.assert_array_equal(stored, replayed)
+
+
+class MaskedTwoLevelEnv(TwoLevelMemoryEnv):
+    """TwoLevelMemoryEnv whose ``action_masks()`` allow one action per step, drawn at random."""
+
+    def _draw(self) -> np.ndarray:
+        self.allowed = int(self.np_random.integers(3))
+        return self.np_random.random(2).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        _, info = super().reset(seed=seed, options=options)
+        return self._draw(), info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        _, reward, done, truncated, info = super().step(action)
+        return self._draw(), reward, done, truncated, info
+
+    def action_masks(self) -> np.ndarray:
+        return np.arange(3) == self.allowed
+
+
+def test_a_maskable_copy_acts_under_the_agents_masks() -> None:
+    """IOBCMaskablePPO's copy answers under the masks of the observation it answers for: with one action allowed per
+    step, every guide action on its level is that one (unmasked, a sampling copy would answer others)."""
+    from sb3_iobc import IOBCMaskablePPO
+
+    model = IOBCMaskablePPO("MlpPolicy", make_vec_env(MaskedTwoLevelEnv, n_envs=2, seed=0), n_steps=32, batch_size=64,
+                            n_epochs=1, seed=0, policy_kwargs={"net_arch": [8]})  # fmt: skip
+    model.set_level_guide(2)
+
+    class Masks(BaseCallback):
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            b = self.model.rollout_buffer
+            self.seen = {name: np.array(getattr(b, name), copy=True)
+                         for name in ("action_masks", "guide_actions", "guide_levels", "has_guide")}  # fmt: skip
+
+    masks = Masks()
+    model.learn(64, callback=masks)
+    seen = masks.seen
+    on = seen["guide_levels"] == 2
+    assert on.sum() > 10 and (seen["has_guide"][on] == 1).all()
+    allowed = seen["action_masks"].reshape(*on.shape, 3).argmax(-1)
+    np.testing.assert_array_equal(seen["guide_actions"][on][:, 0], allowed[on])
 
 
 def test_the_copy_is_frozen_while_the_policy_trains() -> None:
@@ -220,9 +297,9 @@ def test_the_curriculum_hands_a_level_over_when_it_promotes_past_it() -> None:
     assert all(th.equal(taken[k], v) for k, v in model.level_guide_policies["1"].state_dict().items())
 
 
-def test_levels_open_from_the_start_are_never_handed_over() -> None:
+def test_the_starts_highest_level_is_handed_over_when_it_promotes() -> None:
     model = _curriculum_model()
-    cb = CurriculumCallback(initial_levels=2, window=10, min_episodes=10, self_guide_levels=[1, 2])
+    cb = CurriculumCallback(initial_levels=2, window=10, min_episodes=10, self_guide_levels=[2])
     model.learn(64, callback=cb)
     assert cb.max_level == 3 and set(cb.state["passed_with"]) == {"2"}
     assert set(model.level_guide_win_rates) == {"2"}
@@ -240,6 +317,8 @@ def test_self_guide_levels_are_checked(levels: Any, message: str) -> None:
 def test_self_guide_levels_need_a_level_that_can_be_passed_and_an_iobc_model() -> None:
     with pytest.raises(ValueError, match=r"self_guide_levels \[3\].*level 3 is the last"):
         _curriculum_model().learn(16, callback=CurriculumCallback(initial_levels=1, self_guide_levels=[3]))
+    with pytest.raises(ValueError, match=r"self_guide_levels \[1\].*from level initial_levels=2 to level 2"):
+        _curriculum_model().learn(16, callback=CurriculumCallback(initial_levels=2, self_guide_levels=[1, 2]))
     plain = RecurrentPPO("MlpLstmPolicy", make_vec_env(SureLevels, n_envs=2, seed=0), n_steps=16, batch_size=32,
                          policy_kwargs=SMALL)  # fmt: skip
     with pytest.raises(TypeError, match="needs an IOBC model"):

@@ -225,7 +225,8 @@ def setup_data_parallel(model: Any) -> int:
 
     The ranks must agree on the algorithm, ``n_envs``, ``n_steps``, ``batch_size``, ``n_epochs``, ``target_kl`` and the
     step count (a fresh start, or every rank loaded the same file): each rank must take as many optimizer steps per rollout as
-    the others, or the gradient all-reduce would wait forever. A difference raises on every rank at once.
+    the others, or the gradient all-reduce would wait forever; and on the levels guided by copies of the policy
+    (``set_level_guide``), whose weights are rank 0's too. A difference raises on every rank at once.
 
     :param model: an SB3 on-policy algorithm (``IOBCRecurrentPPO``)
     :return: the env steps the other ranks add to the global step count per step (0 in one process)
@@ -235,10 +236,13 @@ def setup_data_parallel(model: Any) -> int:
     keys = ("n_envs", "n_steps", "batch_size", "n_epochs", "num_timesteps")
     mine = {"algorithm": type(model).__name__, **{key: int(getattr(model, key)) for key in keys}}
     mine["target_kl"] = repr(getattr(model, "target_kl", None))  # with it, the KL is all-reduced every minibatch
+    mine["level guides"] = repr(sorted(getattr(model, "level_guide_win_rates", None) or {}))  # set_level_guide's
     everyone = gather_objects(mine)
     different = [key for key in mine if len({rank[key] for rank in everyone}) > 1]
     if different:
         per_rank = "; ".join(f"rank {r}: " + ", ".join(f"{k}={v[k]}" for k in different) for r, v in enumerate(everyone))
         raise RuntimeError(f"data-parallel training needs the same {', '.join(different)} on every rank ({per_rank})")
     broadcast_module(model.policy)
+    for guide in getattr(model, "level_guide_policies", {}).values():  # a copy taken before learn() is per-rank too
+        broadcast_module(guide)
     return int(model.n_envs) * (dist.get_world_size() - 1)

@@ -202,7 +202,8 @@ class IOBCMixin:
         was taken at (``None``: not given); saved with the model, the copies' weights beside the policy's."""
         self.level_guide_policies = th.nn.ModuleDict()
         self._level_guide_states: tuple[np.ndarray, np.ndarray] | None = None
-        self._last_guide_complete = False  # whether _last_guide already holds the level guides' actions
+        self._last_guide_done: set[str] = set()  # the level guides whose actions _last_guide already holds
+        self._last_guide_masks: np.ndarray | None = None  # action masks of _last_obs, for the level guides (maskable)
         super().__init__(*args, **kwargs)
         if demonstrations is not None:
             self.set_demonstrations(demonstrations)
@@ -219,6 +220,8 @@ class IOBCMixin:
         self.level_guide_win_rates = {}
         self.level_guide_policies = th.nn.ModuleDict()
         for key, rate in rates.items():
+            if rate is not None and (not is_finite_non_negative(rate) or not 0.0 < float(rate) <= 1.0):
+                raise ValueError(f"level_guide_win_rates[{key!r}] must be a win rate in (0, 1] or None, got {rate!r}")
             self._add_level_guide(info_level(key), None if rate is None else float(rate))
 
     def _setup_learn(
@@ -250,7 +253,7 @@ class IOBCMixin:
         """Read the guides of the observations that the last ``env.reset()`` returned (its base VecEnv's reset infos)."""
         assert self.env is not None
         self._last_guide = self._guides_from_infos(self.env.unwrapped.reset_infos, np.ones(self.env.num_envs, dtype=bool))
-        self._last_guide_complete = False
+        self._new_last_guide()
 
     # ------------------------------------------------------------------ the guide channel
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
@@ -264,7 +267,17 @@ class IOBCMixin:
         assert staged is not None
         self.rollout_buffer.stage_guide(*staged)
         self._last_guide = self._guides_from_infos(infos, dones)
-        self._last_guide_complete = False
+        self._new_last_guide()
+
+    def _new_last_guide(self) -> None:
+        """``_last_guide`` now holds the env's guides of a new ``_last_obs``: the level guides are still to answer (with
+        that observation's action masks, read now, while the env is at it)."""
+        self._last_guide_done = set()
+        self._last_guide_masks = self._current_action_masks() if len(self.level_guide_policies) else None
+
+    def _current_action_masks(self) -> np.ndarray | None:
+        """The action masks of the observation the env is at, for algorithms that act under masks (else ``None``)."""
+        return None
 
     def _guides_from_infos(self, infos: Any, dones: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Guide actions, has-guide flags and levels (0 where the info names none; also for observations without a
@@ -354,6 +367,8 @@ class IOBCMixin:
         level's target becomes ``win_rate``).
 
         The copy is saved with the model (its weights beside the policy's) and ``level_guide_win_rates`` names it.
+        Call it between rollouts (at a callback's rollout end, as the curriculum does, or outside ``learn``): the
+        env is then at the observation the agent acts on next, whose action masks a maskable copy acts under.
 
         :param level: the level (>= 1) to guide; a level already guided by a copy gets the current policy instead
         :param win_rate: the win rate the policy had on the level when copied (the curriculum's pass window), the
@@ -382,7 +397,9 @@ class IOBCMixin:
         guide.requires_grad_(False)
         self.level_guide_policies[str(level)] = guide
         self.level_guide_win_rates[str(level)] = win_rate
-        self._last_guide_complete = False
+        self._last_guide_done.discard(str(level))
+        if self._last_guide_masks is None and self._last_obs is not None:  # before any reset, learn() reads them
+            self._last_guide_masks = self._current_action_masks()
         if self._level_guide_states is None:
             self._level_guide_states = self._fresh_level_guide_states()
 
@@ -405,14 +422,15 @@ class IOBCMixin:
         per observation (the copies' states advance once), so the guide-agreement count and the buffer see the same.
         """
         guide = self._last_guide
-        if guide is None or self._last_guide_complete or not len(self.level_guide_policies):
+        todo = [key for key in self.level_guide_policies if key not in self._last_guide_done]
+        if guide is None or not todo:
             return guide
-        self._last_guide_complete = True
         guides, flags, levels = (np.array(part, copy=True) for part in guide)
-        for key, policy in self.level_guide_policies.items():
+        for key in todo:
+            self._last_guide_done.add(key)
             rows = np.flatnonzero(levels == int(key))
             if rows.size:
-                guides[rows], flags[rows] = self._level_guide_actions(policy, rows), 1.0
+                guides[rows], flags[rows] = self._level_guide_actions(self.level_guide_policies[key], rows), 1.0
         self._last_guide = (guides, flags, levels)
         return self._last_guide
 
@@ -424,7 +442,9 @@ class IOBCMixin:
         starts = np.ones(rows.size, dtype=bool) if starts is None else np.asarray(starts)[rows]
         deterministic = bool(getattr(self, "level_guide_deterministic", False))
         states = self._level_guide_states
-        if getattr(policy, "lstm_actor", None) is None or states is None:
+        if self._last_guide_masks is not None:  # a maskable policy: the copy acts under the agent's masks
+            actions, _ = policy.predict(obs, deterministic=deterministic, action_masks=self._last_guide_masks[rows])
+        elif getattr(policy, "lstm_actor", None) is None or states is None:
             actions, _ = policy.predict(obs, deterministic=deterministic)
         else:
             if states[0].shape[1] != self.env.num_envs:  # another env count (set_env): the episodes start afresh
@@ -616,7 +636,7 @@ class IOBCMixin:
     def _excluded_save_params(self) -> list[str]:
         own = ["_last_guide", "_invalid_guides", "_guide_arrival_checked", "_level_arrival_checked", "_other_ranks_envs"]
         own += ["demonstrations", "_demo_sampler", "_demo_source"]  # the dataset is never saved
-        own += ["level_guide_policies", "_level_guide_states", "_last_guide_complete"]  # weights: a tensor member
+        own += ["level_guide_policies", "_level_guide_states", "_last_guide_done", "_last_guide_masks"]  # weights: .pth
         return [*super()._excluded_save_params(), *own]  # type: ignore[misc]
 
     def save(self, path: Any, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None) -> None:

@@ -9,8 +9,10 @@ rollout buffer (:mod:`sb3_iobc.common.buffers`), and the parent's own ``train()`
 
 from __future__ import annotations
 
+import numpy as np
 from gymnasium import spaces
 from sb3_contrib import MaskablePPO
+from sb3_contrib.common.maskable.utils import get_action_masks, is_masking_supported
 from stable_baselines3 import A2C, PPO
 
 from sb3_iobc.common.buffers import (
@@ -75,6 +77,10 @@ class IOBCMaskablePPO(FeedForwardIOBCMixin, MaskablePPO):
 
     def _guide_buffer_class(self) -> type:
         return IOBCMaskableDictRolloutBuffer if isinstance(self.observation_space, spaces.Dict) else IOBCMaskableRolloutBuffer
+
+    def _current_action_masks(self) -> np.ndarray | None:
+        # MaskablePPO's rollout reads the same masks before acting (get_action_masks of the env at _last_obs)
+        return get_action_masks(self.env) if self.env is not None and is_masking_supported(self.env) else None
 
 
 class IOBCA2C(FeedForwardIOBCMixin, A2C):
