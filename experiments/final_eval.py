@@ -10,7 +10,12 @@ it), where ``experiments/report.py --level3`` reads them. Every model plays the 
 (``--seed``). A model already measured with the same settings is skipped, unless its zip changed since (the file
 records its SHA-256); a measurement with other settings replaces the file.
 
+``--level-guide K`` plays instead the model's frozen copy of its policy that guided level K (``set_level_guide``,
+``CurriculumCallback(self_guide_levels=[K])``: the policy at the pass), into ``<folder>/final_eval_level_guide_K/``
+(report.py reads only ``final_eval/``): what the consolidation guide itself wins, beside what the final policy kept.
+
 python experiments/final_eval.py experiments/out/start3_160k_models --levels 3 --episodes 400 --workers 2
+python experiments/final_eval.py experiments/out/start3_160k_self --levels 3 --episodes 400 --level-guide 3
 """
 
 from __future__ import annotations
@@ -28,12 +33,14 @@ from sb3_iobc.app.compare.summary import run_records
 
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
-    return {"levels": args.levels, "episodes": args.episodes, "stochastic": not args.deterministic, "seed": args.seed}
+    settings = {"levels": args.levels, "episodes": args.episodes, "stochastic": not args.deterministic, "seed": args.seed}
+    return settings if args.level_guide is None else {**settings, "level_guide": args.level_guide}
 
 
-def eval_path(model: Path) -> Path:
-    """``<folder>/final_eval/<stem>.json`` for ``<folder>/<stem>.zip``."""
-    return model.parent / "final_eval" / f"{model.stem}.json"
+def eval_path(model: Path, level_guide: int | None = None) -> Path:
+    """``<folder>/final_eval/<stem>.json`` for ``<folder>/<stem>.zip`` (its level-K copy: ``final_eval_level_guide_K``)."""
+    folder = "final_eval" if level_guide is None else f"final_eval_level_guide_{level_guide}"
+    return model.parent / folder / f"{model.stem}.json"
 
 
 def _sha256(path: Path) -> str:
@@ -42,7 +49,7 @@ def _sha256(path: Path) -> str:
 
 def _done(model: Path, settings: dict[str, Any]) -> bool:
     try:
-        recorded = json.loads(eval_path(model).read_text())
+        recorded = json.loads(eval_path(model, settings.get("level_guide")).read_text())
     except (OSError, ValueError):
         return False
     same = isinstance(recorded, dict) and {k: recorded.get(k) for k in settings} == settings
@@ -64,6 +71,12 @@ def evaluate_one(model_path: str, env_id: str, settings: dict[str, Any], env_pac
     th.set_num_threads(1)
     path = Path(model_path)
     model: Any = safe_load(path, env=make_env(env_id, {}))
+    level_guide = settings.get("level_guide")
+    if level_guide is not None:  # the copy's weights into the policy: the same acting code plays it
+        copies = getattr(model, "level_guide_policies", {})
+        if str(level_guide) not in copies:
+            raise SystemExit(f"{path.name}: no copy of the policy guides level {level_guide} (it has {sorted(copies)})")
+        model.policy.load_state_dict(copies[str(level_guide)].state_dict())
     model.set_random_seed(settings["seed"])  # the sampled actions too are the same stream on every rerun
     rows = evaluate_model(model, env_id, {}, settings["levels"], settings["episodes"], not settings["stochastic"],
                           settings["seed"])  # fmt: skip
@@ -75,8 +88,9 @@ def evaluate_one(model_path: str, env_id: str, settings: dict[str, Any], env_pac
         levels[str(row["level"])] = {"episodes": row["outcomes"], "wins": row["wins"], "win_rate": row["win_rate"],
                                      "mean_length": row["mean_length"]}  # fmt: skip
     record = {**settings, "env_id": env_id, "model": path.name, "model_sha256": _sha256(path), "results": levels}
-    eval_path(path).parent.mkdir(exist_ok=True)
-    write_text(eval_path(path), json.dumps(record))
+    out = eval_path(path, level_guide)
+    out.parent.mkdir(exist_ok=True)
+    write_text(out, json.dumps(record))
     return f"{path.name}: " + ", ".join(f"level {k} {v['wins']}/{v['episodes']}" for k, v in levels.items())
 
 
@@ -87,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--deterministic", action="store_true", help="play greedily (default: sample, as in training)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the episode stream and of the sampled actions")
+    parser.add_argument("--level-guide", type=int, default=None, metavar="K",
+                        help="play the model's copy of its policy that guides level K instead of the policy")  # fmt: skip
     parser.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)))
     parser.add_argument("--env-package", action="append", default=["relegsim_env"],
                         help="import this package first (registers its envs; relegsim_env always)")  # fmt: skip

@@ -169,6 +169,46 @@ def test_final_eval_measures_every_kept_model_once(tmp_path: Path, capsys: pytes
         final_eval.main([str(tmp_path), "--episodes", "0"])
 
 
+def test_final_eval_plays_a_models_level_guide_copy_on_request(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--level-guide 3`` plays the model's frozen copy for level 3, not its policy (saved with the copy, then
+    perturbed), and writes beside the final policies' folder, never into it."""
+    import final_eval
+    import gymnasium as gym
+    import torch as th
+
+    import sb3_iobc.app.cli as cli
+    from sb3_iobc import safe_load
+    from sb3_iobc.app.compare import RunSpec, run_one
+
+    hp = {"n_envs": 1, "n_steps": 32, "batch_size": 32, "n_epochs": 1}
+    run_one(RunSpec("iobc", 0, 32, "ReLeGSim-Small-v0", str(tmp_path), extra=hp, save_model=True))
+    model = safe_load(tmp_path / "iobc_s0.zip", env=gym.make("ReLeGSim-Small-v0"))
+    model.set_level_guide(3)
+    copy = {k: v.clone() for k, v in model.level_guide_policies["3"].state_dict().items()}
+    with th.no_grad():
+        for parameter in model.policy.parameters():
+            parameter.add_(th.randn_like(parameter))
+    model.save(tmp_path / "iobc_s0.zip")
+    played: list[dict[str, th.Tensor]] = []
+    real = cli.evaluate_model
+
+    def recording(model: Any, *args: Any) -> Any:
+        played.append({k: v.clone() for k, v in model.policy.state_dict().items()})
+        return real(model, *args)
+
+    monkeypatch.setattr(cli, "evaluate_model", recording)
+    settings = {"levels": [3], "episodes": 2, "stochastic": True, "seed": 0, "level_guide": 3}
+    final_eval.evaluate_one(str(tmp_path / "iobc_s0.zip"), "ReLeGSim-Small-v0", settings, ())
+    assert played and all(th.equal(played[0][k], copy[k]) for k in copy)
+    record = json.loads((tmp_path / "final_eval_level_guide_3" / "iobc_s0.json").read_text())
+    assert record["level_guide"] == 3 and record["results"]["3"]["episodes"] == 2
+    assert not (tmp_path / "final_eval").exists()  # report.py's folder holds final policies only
+    with pytest.raises(SystemExit, match=r"iobc_s0.zip: no copy of the policy guides level 2 \(it has \['3'\]\)"):
+        final_eval.evaluate_one(str(tmp_path / "iobc_s0.zip"), "ReLeGSim-Small-v0", {**settings, "level_guide": 2}, ())
+    args = ["--levels", "3", "--episodes", "2", "--workers", "1", "--level-guide", "3"]
+    assert final_eval.main([str(tmp_path), *args]) == 0  # measured already, the same way
+
+
 def test_runs_given_other_hyperparameters_are_another_arm_with_their_own_baseline(tmp_path: Path) -> None:
     """`compare --hyperparams` runs of a variant are never merged with its plain runs, and each is compared with the
     baseline run with the same overrides, even from another folder (here: the annealed baseline is the weaker one)."""
