@@ -306,3 +306,10 @@ final_level3_report experiments/out/start3_160k_lr0
 $PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants consistent_reversible_20k_self \
   --initial-levels 3 --checkpoint-every 10000 --save-models --out experiments/out/start3_160k_self
 final_level3_report experiments/out/start3_160k_self experiments/out/start3_160k_share
+$PY experiments/final_eval.py experiments/out/start3_160k_self --levels 3 --episodes 400 --workers 2 --level-guide 3
+# ... and the same arm with the learning rate annealed to 0, against both baselines (annealed and constant-rate)
+$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --variants consistent_reversible_20k_self \
+  --initial-levels 3 --checkpoint-every 10000 --save-models --hyperparams learning_rate:lin_1e-3 \
+  --out experiments/out/start3_160k_self_lr0
+final_level3_report experiments/out/start3_160k_self_lr0 experiments/out/start3_160k_share experiments/out/start3_160k_lr0
+$PY experiments/final_eval.py experiments/out/start3_160k_self_lr0 --levels 3 --episodes 400 --workers 2 --level-guide 3
