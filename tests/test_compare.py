@@ -570,38 +570,30 @@ def test_an_arms_curriculum_arguments_reach_its_curriculum_callback() -> None:
     assert shared["initial_levels"] == plain["initial_levels"] == 3 and shared["window"] == plain["window"]
 
 
-def test_the_reversible_share_arm_is_the_reversible_arm_with_the_guided_share() -> None:
-    """``consistent_reversible_20k_share`` changes one thing against ``consistent_reversible_20k``: the curriculum keeps
-    the guided levels at 70 % of the episodes once unguided ones open. So before level 4 opens both are the same run."""
+@pytest.mark.parametrize(
+    ("arm", "key", "value"),
+    [
+        # the curriculum keeps the guided levels at 70 % once unguided ones open: the same run until level 4 opens
+        ("consistent_reversible_20k_share", "guided_share", 0.7),
+        # the policy that passed level 3 becomes its guide: the same run until level 3 is passed
+        ("consistent_reversible_20k_self", "self_guide_levels", (3,)),
+    ],
+)
+def test_a_reversible_arms_variant_changes_one_curriculum_argument(arm: str, key: str, value: Any) -> None:
+    """``consistent_reversible_20k_share`` and ``_self`` each change one thing against ``consistent_reversible_20k``,
+    one CurriculumCallback argument."""
 
     def hp(variant: str) -> dict[str, Any]:
         return hyperparameters(RunSpec(variant, 0, 160000, ENV, "unused", initial_levels=3))
 
-    shared, plain = hp("consistent_reversible_20k_share"), hp("consistent_reversible_20k")
+    changed, plain = hp(arm), hp("consistent_reversible_20k")
     curriculum = "sb3_iobc.callbacks.CurriculumCallback"
-    for config in (shared, plain):
+    for config in (changed, plain):
         entry = next(e for e in config["callback"] if curriculum in e)
         config["callback"] = [e for e in config["callback"] if e is not entry]
         config["_curriculum"] = entry[curriculum]
-    assert shared["_curriculum"].pop("guided_share") == 0.7 and "guided_share" not in plain["_curriculum"]
-    assert shared == plain
-
-
-def test_the_self_guided_arm_is_the_reversible_arm_with_level_3_handed_to_the_agent_at_its_pass() -> None:
-    """``consistent_reversible_20k_self`` changes one thing against ``consistent_reversible_20k``: the curriculum makes
-    the policy that passed level 3 its guide. So until level 3 is passed both are the same run."""
-
-    def hp(variant: str) -> dict[str, Any]:
-        return hyperparameters(RunSpec(variant, 0, 160000, ENV, "unused", initial_levels=3))
-
-    own, plain = hp("consistent_reversible_20k_self"), hp("consistent_reversible_20k")
-    curriculum = "sb3_iobc.callbacks.CurriculumCallback"
-    for config in (own, plain):
-        entry = next(e for e in config["callback"] if curriculum in e)
-        config["callback"] = [e for e in config["callback"] if e is not entry]
-        config["_curriculum"] = entry[curriculum]
-    assert own["_curriculum"].pop("self_guide_levels") == (3,) and "self_guide_levels" not in plain["_curriculum"]
-    assert own == plain
+    assert changed["_curriculum"].pop(key) == value and key not in plain["_curriculum"]
+    assert changed == plain
 
 
 def test_an_arm_whose_callback_is_missing_or_misnamed_is_refused(tmp_path, monkeypatch) -> None:
