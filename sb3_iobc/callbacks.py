@@ -96,6 +96,11 @@ def is_finite_non_negative(value: Any) -> bool:
     return not isinstance(value, bool) and isinstance(value, numbers.Real) and math.isfinite(value) and float(value) >= 0
 
 
+def is_win_rate(value: Any) -> bool:
+    """Whether ``value`` is a win rate in (0, 1] (an int or a float, not a bool): a guide's, or a copy's at the pass."""
+    return not isinstance(value, bool) and isinstance(value, int | float) and 0.0 < value <= 1.0
+
+
 def check_level_beta(level_beta: Any, name: str = "iobc_level_beta") -> dict[int, float] | None:
     """A per-level β table (``iobc_level_beta``, ``level_final_beta``) as ``{level: β}`` with levels >= 1 and finite
     β >= 0 (``None`` stays ``None``), or a ValueError that names ``name`` and the bad entry. Levels may be strings of
@@ -155,7 +160,7 @@ def _check_guide_win_rates(guide_win_rates: Any) -> dict[int, float]:
             key = 0
         if key < 1 or isinstance(level, bool | float):
             raise ValueError(f"guide_win_rates: levels must be positive integers, got {level!r}")
-        if isinstance(rate, bool) or not isinstance(rate, int | float) or not 0.0 < rate <= 1.0:
+        if not is_win_rate(rate):
             raise ValueError(f"guide_win_rates[{level!r}] must be a win rate in (0, 1], got {rate!r}")
         rates[key] = float(rate)
     return rates

@@ -53,17 +53,20 @@ class TwoLevelMemoryEnv(gym.Env):
 
 
 class _Rollout(BaseCallback):
-    """Keeps a copy of the rollout buffer's arrays at the rollout's end, before ``train()`` flattens them."""
+    """Keeps a copy of the rollout buffer's arrays ``names`` at the rollout's end, before ``train()`` flattens them."""
+
+    def __init__(
+        self, names: tuple[str, ...] = ("observations", "actions", "episode_starts", "guide_actions", "has_guide")
+    ) -> None:
+        super().__init__()
+        self.names = (*names, "guide_levels")
 
     def _on_step(self) -> bool:
         return True
 
     def _on_rollout_end(self) -> None:
         b = self.model.rollout_buffer
-        self.seen = {
-            name: np.array(getattr(b, name), copy=True)
-            for name in ("observations", "actions", "episode_starts", "guide_actions", "has_guide", "guide_levels")
-        }
+        self.seen = {name: np.array(getattr(b, name), copy=True) for name in self.names}
 
 
 def _model(env_class: type = TwoLevelMemoryEnv, **kwargs: Any) -> IOBCRecurrentPPO:
@@ -172,16 +175,7 @@ def test_a_maskable_copy_acts_under_the_agents_masks() -> None:
                             n_epochs=1, seed=0, policy_kwargs={"net_arch": [8]})  # fmt: skip
     model.set_level_guide(2)
 
-    class Masks(BaseCallback):
-        def _on_step(self) -> bool:
-            return True
-
-        def _on_rollout_end(self) -> None:
-            b = self.model.rollout_buffer
-            self.seen = {name: np.array(getattr(b, name), copy=True)
-                         for name in ("action_masks", "guide_actions", "guide_levels", "has_guide")}  # fmt: skip
-
-    masks = Masks()
+    masks = _Rollout(("action_masks", "guide_actions", "has_guide"))
     model.learn(64, callback=masks)
     seen = masks.seen
     on = seen["guide_levels"] == 2

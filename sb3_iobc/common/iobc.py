@@ -54,10 +54,11 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 
-from sb3_iobc.callbacks import TIME_SCHEDULES, beta_at, check_level_beta, is_finite_non_negative
+from sb3_iobc.callbacks import TIME_SCHEDULES, beta_at, check_level_beta, is_finite_non_negative, is_win_rate
 from sb3_iobc.common import distributed
 from sb3_iobc.common.demonstrations import Demonstrations, DemonstrationSampler, demonstration_log_prob
 from sb3_iobc.common.guides import as_action_space_element
+from sb3_iobc.common.recurrent import select_rows
 from sb3_iobc.common.safe_load import MANIFEST_FIELD, build_manifest
 from sb3_iobc.common.tokens import IMPOSSIBLE_LOG_PROB
 
@@ -220,7 +221,7 @@ class IOBCMixin:
         self.level_guide_win_rates = {}
         self.level_guide_policies = th.nn.ModuleDict()
         for key, rate in rates.items():
-            if rate is not None and (not is_finite_non_negative(rate) or not 0.0 < float(rate) <= 1.0):
+            if rate is not None and not is_win_rate(rate):
                 raise ValueError(f"level_guide_win_rates[{key!r}] must be a win rate in (0, 1] or None, got {rate!r}")
             self._add_level_guide(info_level(key), None if rate is None else float(rate))
 
@@ -376,13 +377,13 @@ class IOBCMixin:
         """
         if isinstance(level, bool) or not isinstance(level, int | np.integer) or level < 1:
             raise ValueError(f"set_level_guide: level must be an integer >= 1, got {level!r}")
-        if win_rate is not None and (not is_finite_non_negative(win_rate) or not 0.0 < float(win_rate) <= 1.0):
+        if win_rate is not None and not is_win_rate(win_rate):
             raise ValueError(f"set_level_guide: win_rate must be in (0, 1] or None, got {win_rate!r}")
         self._add_level_guide(int(level), None if win_rate is None else float(win_rate))
         self.level_guide_policies[str(int(level))].load_state_dict(self.policy.state_dict())
         # The copy's ongoing episodes go on from the agent's own state, which is the copy's (the same weights).
         agent, mine = getattr(self, "_last_lstm_states", None), self._level_guide_states
-        if agent is not None and mine is not None and mine[0].shape == tuple(agent.pi[0].shape):
+        if agent is not None and mine is not None:
             rows = slice(None) if self._last_guide is None else np.flatnonzero(self._last_guide[2] == int(level))
             mine[0][:, rows], mine[1][:, rows] = agent.pi[0].cpu().numpy()[:, rows], agent.pi[1].cpu().numpy()[:, rows]
 
@@ -404,16 +405,12 @@ class IOBCMixin:
             self._level_guide_states = self._fresh_level_guide_states()
 
     def _fresh_level_guide_states(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Zero recurrent states of the copies for every env (the agent's, where it has them); ``None``: not recurrent."""
-        lstm = getattr(self.policy, "lstm_actor", None)
-        if lstm is None:
-            return None
+        """The copies' recurrent states for every env, started from the agent's (RecurrentPPO builds them with the
+        model, for its ``n_envs``, which ``set_env`` keeps); ``None`` for an algorithm without (feed-forward)."""
         states = getattr(self, "_last_lstm_states", None)
-        if states is not None:
-            return states.pi[0].cpu().numpy().copy(), states.pi[1].cpu().numpy().copy()
-        n_envs = self.env.num_envs if self.env is not None else 1
-        shape = (lstm.num_layers, n_envs, lstm.hidden_size)
-        return np.zeros(shape, dtype=np.float32), np.zeros(shape, dtype=np.float32)
+        if states is None:
+            return None
+        return states.pi[0].cpu().numpy().copy(), states.pi[1].cpu().numpy().copy()
 
     def guide_of_last_observation(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """Guide actions, has-guide flags and levels for the observation the agent acts on now (``_last_obs``).
@@ -436,20 +433,16 @@ class IOBCMixin:
 
     def _level_guide_actions(self, policy: Any, rows: np.ndarray) -> np.ndarray:
         """The copy's actions for ``_last_obs``'s ``rows`` (flat, the buffer's layout), its states carried."""
-        obs = self._last_obs
-        obs = {key: value[rows] for key, value in obs.items()} if isinstance(obs, dict) else obs[rows]
+        obs = select_rows(self._last_obs, rows)
         starts = getattr(self, "_last_episode_starts", None)
         starts = np.ones(rows.size, dtype=bool) if starts is None else np.asarray(starts)[rows]
         deterministic = bool(getattr(self, "level_guide_deterministic", False))
         states = self._level_guide_states
         if self._last_guide_masks is not None:  # a maskable policy: the copy acts under the agent's masks
             actions, _ = policy.predict(obs, deterministic=deterministic, action_masks=self._last_guide_masks[rows])
-        elif getattr(policy, "lstm_actor", None) is None or states is None:
+        elif states is None:  # a feed-forward policy
             actions, _ = policy.predict(obs, deterministic=deterministic)
         else:
-            if states[0].shape[1] != self.env.num_envs:  # another env count (set_env): the episodes start afresh
-                states = self._level_guide_states = self._fresh_level_guide_states()
-                assert states is not None
             actions, (h, c) = policy.predict(
                 obs, state=(states[0][:, rows], states[1][:, rows]), episode_start=starts, deterministic=deterministic
             )

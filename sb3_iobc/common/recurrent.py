@@ -18,6 +18,7 @@ from __future__ import annotations
 import os
 from typing import Any, cast
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.recurrent.policies import (
@@ -53,8 +54,8 @@ def process_sequence(
     return th.flatten(output.transpose(0, 1), start_dim=0, end_dim=1), states
 
 
-def select_rows(obs: Any, rows: th.Tensor) -> Any:
-    """The ``rows`` of an observation batch (a tensor, or a dict of them)."""
+def select_rows(obs: Any, rows: th.Tensor | np.ndarray) -> Any:
+    """The ``rows`` of an observation batch (a tensor or an array, or a dict of them)."""
     if isinstance(obs, dict):
         return {key: value[rows] for key, value in obs.items()}
     return obs[rows]
