@@ -7,7 +7,7 @@ This is the library: it imports no env package, no rl_zoo3 and no optional extra
 the zoo and the ``sb3-iobc`` command, is :mod:`sb3_iobc.app`).
 """
 
-from sb3_iobc.callbacks import BetaScheduleCallback, CurriculumCallback
+from sb3_iobc.callbacks import BetaScheduleCallback, CurriculumCallback, LevelGuideEvalCallback
 from sb3_iobc.common.demonstrations import Demonstrations
 from sb3_iobc.common.guides import GuideWrapper, ModelGuide, load_model_guide
 from sb3_iobc.common.language_guide import LanguageModelGuide
@@ -29,6 +29,7 @@ __all__ = [
     "IOBCMaskablePPO",
     "IOBCRecurrentPPO",
     "LanguageModelGuide",
+    "LevelGuideEvalCallback",
     "ModelGuide",
     "UnsafeCheckpointError",
     "__version__",

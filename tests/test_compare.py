@@ -596,6 +596,33 @@ def test_a_reversible_arms_variant_changes_one_curriculum_argument(arm: str, key
     assert changed == plain
 
 
+def test_the_measured_copy_arm_adds_one_callback_whose_eval_env_is_the_runs() -> None:
+    """``consistent_reversible_20k_self_eval`` is ``_self`` with a LevelGuideEvalCallback; build gives that callback
+    one env made as the run's (the same spaces), on which it measures a copy of the policy on level 3."""
+    from sb3_iobc.callbacks import LevelGuideEvalCallback
+
+    def hp(variant: str) -> dict[str, Any]:
+        return hyperparameters(RunSpec(variant, 0, 160000, ENV, "unused", initial_levels=3))
+
+    measured, plain = hp("consistent_reversible_20k_self_eval"), hp("consistent_reversible_20k_self")
+    name = "sb3_iobc.callbacks.LevelGuideEvalCallback"
+    assert measured["callback"][-1] == {name: {"levels": (3,), "eval_freq": 10000, "n_eval_episodes": 100}}
+    measured["callback"] = measured["callback"][:-1]
+    assert measured == plain
+    spec = RunSpec("consistent_reversible_20k_self_eval", 0, 64, ENV, "unused", extra=SMALL_HP, initial_levels=3)
+    model, callbacks, _ = build(spec)
+    callback = next(c for c in callbacks if isinstance(c, LevelGuideEvalCallback))
+    model.set_level_guide(3)
+    callback.init_callback(model)
+    assert callback.eval_env.num_envs == 1 and callback.eval_env.observation_space == model.observation_space
+    played, trained = callback.eval_env.envs[0].unwrapped, model.env.envs[0].unwrapped
+    assert played.guide_entry_points == trained.guide_entry_points  # the run's env_kwargs (the arm's guides)
+    assert played.guide_entry_points[3] == "rule_agents:ConsistentFlankingAttackAgent"
+    callback.n_eval_episodes = 10  # the arm's 100, fewer for the test's time
+    wins, n = callback.measure(model.level_guide_policies["3"], 3)
+    assert n == 10 and 0 <= wins <= n
+
+
 def test_an_arm_whose_callback_is_missing_or_misnamed_is_refused(tmp_path, monkeypatch) -> None:
     """An arm's callback arguments are merged after the config check: a name its callback does not take, or an
     entry without that callback (they would be dropped without a word), are ConfigErrors naming the arm."""

@@ -91,6 +91,7 @@ ALLOWED_NAMES: frozenset[str] = frozenset(
         "sb3_iobc.common.guides.GuideStatsCallback",
         "sb3_iobc.callbacks.BetaScheduleCallback",
         "sb3_iobc.callbacks.CurriculumCallback",
+        "sb3_iobc.callbacks.LevelGuideEvalCallback",
         "sb3_iobc.tensorboard.DashboardCallback",
         "stable_baselines3.common.callbacks.CheckpointCallback",
         "stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes",

@@ -387,6 +387,20 @@ class IOBCMixin:
             rows = slice(None) if self._last_guide is None else np.flatnonzero(self._last_guide[2] == int(level))
             mine[0][:, rows], mine[1][:, rows] = agent.pi[0].cpu().numpy()[:, rows], agent.pi[1].cpu().numpy()[:, rows]
 
+    def set_level_guide_win_rate(self, level: int, win_rate: float | None) -> None:
+        """Credit ``level``'s copy with another win rate (e.g. one measured on its own episodes), keeping its weights.
+
+        :raises ValueError: if no copy guides ``level``, or ``win_rate`` is not in (0, 1] or ``None``
+        """
+        if str(level) not in self.level_guide_win_rates:
+            raise ValueError(
+                f"set_level_guide_win_rate: no copy of the policy guides level {level!r} (guided levels: "
+                f"{sorted(self.level_guide_win_rates, key=int)}); set_level_guide makes one"
+            )
+        if win_rate is not None and not is_win_rate(win_rate):
+            raise ValueError(f"set_level_guide_win_rate: win_rate must be in (0, 1] or None, got {win_rate!r}")
+        self.level_guide_win_rates[str(level)] = None if win_rate is None else float(win_rate)
+
     def _add_level_guide(self, level: int, win_rate: float | None) -> None:
         """A frozen copy of the policy's architecture as ``level``'s guide (weights: the caller's to load)."""
         if level < 1:

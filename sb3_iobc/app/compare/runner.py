@@ -173,7 +173,7 @@ def hyperparameters(spec: RunSpec) -> dict[str, Any]:
 
     :raise ConfigError: naming the file, entry and key of anything train would reject, or compare cannot honour
     """
-    from sb3_iobc.callbacks import BetaScheduleCallback, CurriculumCallback
+    from sb3_iobc.callbacks import BetaScheduleCallback, CurriculumCallback, LevelGuideEvalCallback
     from sb3_iobc.tensorboard import DashboardCallback
 
     trust_modules(*spec.trusted_modules, *spec.env_packages)  # as import_env_packages will, before build imports them
@@ -218,6 +218,11 @@ def hyperparameters(spec: RunSpec) -> dict[str, Any]:
                if asks and cls not in found]  # fmt: skip
     if missing:
         raise ConfigError(f"{where}: {'; '.join(missing)}")
+    if variant.level_guide_eval:  # its eval env is made in build, as the training env is
+        if "eval_env" in dict(variant.level_guide_eval):
+            raise ConfigError(f"arm {variant.name!r}: level_guide_eval's eval_env is the run's env (made by build)")
+        args = _arm_arguments(variant.level_guide_eval, LevelGuideEvalCallback, variant.name, "level_guide_eval")
+        callbacks.append({f"{LevelGuideEvalCallback.__module__}.{LevelGuideEvalCallback.__name__}": args})
     hp["callback"] = callbacks
     return hp
 
@@ -270,7 +275,11 @@ class _ZooEnvironments(CheckedExperimentManager):
         # rl-zoo would first load "<folder of the pretrained agent>/<env id>/vecnormalize.pkl", which without one is a
         # path relative to the working directory. A compare run never starts from such statistics: a resumed run
         # restores its own from its checkpoint (see load_checkpoint).
-        return VecNormalize(env, **self.normalize_kwargs) if self.normalize else env
+        if not self.normalize:
+            return env
+        if eval_env:  # statistics synced from the training env's (LevelGuideEvalCallback), never updated by evaluation
+            return VecNormalize(env, **{**self.normalize_kwargs, "training": False, "norm_reward": False})
+        return VecNormalize(env, **self.normalize_kwargs)
 
 
 def build(spec: RunSpec) -> tuple[Any, list[Any], Any]:
@@ -278,13 +287,13 @@ def build(spec: RunSpec) -> tuple[Any, list[Any], Any]:
 
     :raise ConfigError: see :func:`hyperparameters`
     """
-    from sb3_iobc.callbacks import CurriculumCallback
+    from sb3_iobc.callbacks import CurriculumCallback, LevelGuideEvalCallback
 
     import_env_packages(spec.env_packages)
     variant = VARIANTS[spec.variant]
     hp = hyperparameters(spec)
     where = f"{spec.env_id} config"
-    callbacks = [resolve_name(name, f"{where}: callback")(**kwargs) for name, kwargs in class_entries(hp.pop("callback"))]
+    entries = [(resolve_name(name, f"{where}: callback"), kwargs) for name, kwargs in class_entries(hp.pop("callback"))]
     # Names become classes here, through the allow-list, so rl-zoo never imports a name itself; rl-zoo accepts classes.
     policy = hp.pop("policy")
     for key in ("env_wrapper", "vec_env_wrapper"):
@@ -293,6 +302,13 @@ def build(spec: RunSpec) -> tuple[Any, list[Any], Any]:
     manager = _ZooEnvironments(spec, variant.algo)
     model_kwargs, manager.env_wrapper, _, manager.vec_env_wrapper = manager._preprocess_hyperparams(hp)
     env = manager.create_envs(manager.n_envs, no_log=True)
+    manager.eval_env_kwargs = manager.env_kwargs  # an eval env is the training env's (rl-zoo's are --eval-env-kwargs)
+    callbacks = [
+        cls(**{"eval_env": manager.create_envs(1, eval_env=True, no_log=True), **kwargs})
+        if issubclass(cls, LevelGuideEvalCallback) and "eval_env" not in kwargs  # the run's env, one of it
+        else cls(**kwargs)
+        for cls, kwargs in entries
+    ]
     model_kwargs["policy"] = resolve_name(policy, f"{where}: policy") if "." in policy else policy
     model = ALGO_NAMES[variant.algo](env=env, seed=spec.seed, verbose=0, **model_kwargs)
     curriculum = next((c for c in callbacks if isinstance(c, CurriculumCallback)), None)

@@ -23,6 +23,8 @@ class Variant:
     :param env_kwargs: extra env arguments (e.g. other guides)
     :param beta_schedule: ``BetaScheduleCallback`` arguments of the arm, over the config's (e.g. another schedule)
     :param curriculum: ``CurriculumCallback`` arguments of the arm, over the config's (e.g. ``guided_share``)
+    :param level_guide_eval: if given, the arm also runs a ``LevelGuideEvalCallback`` with these arguments, its
+        eval env made as the run's training env is (one env)
     """
 
     name: str
@@ -33,6 +35,7 @@ class Variant:
     env_kwargs: tuple[tuple[str, Any], ...] = ()
     beta_schedule: tuple[tuple[str, Any], ...] = ()
     curriculum: tuple[tuple[str, Any], ...] = ()
+    level_guide_eval: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         if self.decay_fraction is not None and "decay_steps" in dict(self.beta_schedule):
@@ -113,6 +116,15 @@ EXTRA = (
             paper="IOBC as consistent_reversible_20k, with level 3 guided after its pass by the agent's own policy at "
                   "the pass (a frozen copy; its β's target the pass window's win rate, so β rises again when the agent "
                   "falls below it; not in the paper)"),
+    Variant("consistent_reversible_20k_self_eval", "iobc_ppo_lstm", beta=2.0,
+            env_kwargs=(("guides", CONSISTENT_GUIDES),),
+            beta_schedule=(*ADAPTIVE_SCHEDULE, ("decay_steps", 20000), ("per_level", True), ("reversible", True)),
+            curriculum=(("self_guide_levels", (3,)),),
+            level_guide_eval=(("levels", (3,)), ("eval_freq", 10000), ("n_eval_episodes", 100)),
+            paper="IOBC as consistent_reversible_20k_self, with level 3's copy measured on 100 episodes of its own "
+                  "(its β's target that rate, not the pass window's) and replaced by the policy whenever the policy, "
+                  "measured every 10 k steps and again on fresh episodes, plays level 3 better (the best policy "
+                  "measured as the level's guide; not in the paper)"),
     Variant("adaptive_consistent", "iobc_ppo_lstm", decay_fraction=0.5, env_kwargs=(("guides", CONSISTENT_GUIDES),),
             beta_schedule=ADAPTIVE_SCHEDULE,
             paper="IOBC as adaptive_beta, with level 3's consistent flanking guide as in iobc_consistent (not in the "
