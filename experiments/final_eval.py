@@ -13,9 +13,12 @@ records its SHA-256); a measurement with other settings replaces the file.
 ``--level-guide K`` plays instead the model's frozen copy of its policy that guided level K (``set_level_guide``,
 ``CurriculumCallback(self_guide_levels=[K])``: the policy at the pass), into ``<folder>/final_eval_level_guide_K/``
 (report.py reads only ``final_eval/``): what the consolidation guide itself wins, beside what the final policy kept.
+``--tag NAME`` writes into ``<folder>_NAME`` instead (e.g. ``final_eval_level_guide_3_greedy/``), so that a measurement
+with other settings sits beside the first instead of replacing it.
 
 python experiments/final_eval.py experiments/out/start3_160k_models --levels 3 --episodes 400 --workers 2
 python experiments/final_eval.py experiments/out/start3_160k_self --levels 3 --episodes 400 --level-guide 3
+python experiments/final_eval.py experiments/out/start3_160k_self --levels 3 --level-guide 3 --deterministic --tag greedy
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import argparse
 import hashlib
 import json
 import os
+import re
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -34,13 +38,15 @@ from sb3_iobc.app.compare.summary import run_records
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
     settings = {"levels": args.levels, "episodes": args.episodes, "stochastic": not args.deterministic, "seed": args.seed}
-    return settings if args.level_guide is None else {**settings, "level_guide": args.level_guide}
+    settings = settings if args.level_guide is None else {**settings, "level_guide": args.level_guide}
+    return settings if args.tag is None else {**settings, "tag": args.tag}
 
 
-def eval_path(model: Path, level_guide: int | None = None) -> Path:
-    """``<folder>/final_eval/<stem>.json`` for ``<folder>/<stem>.zip`` (its level-K copy: ``final_eval_level_guide_K``)."""
+def eval_path(model: Path, level_guide: int | None = None, tag: str | None = None) -> Path:
+    """``<folder>/final_eval/<stem>.json`` for ``<folder>/<stem>.zip`` (its level-K copy: ``final_eval_level_guide_K``;
+    with a tag, ``_<tag>`` appended to the folder's name)."""
     folder = "final_eval" if level_guide is None else f"final_eval_level_guide_{level_guide}"
-    return model.parent / folder / f"{model.stem}.json"
+    return model.parent / (folder if tag is None else f"{folder}_{tag}") / f"{model.stem}.json"
 
 
 def _sha256(path: Path) -> str:
@@ -49,7 +55,7 @@ def _sha256(path: Path) -> str:
 
 def _done(model: Path, settings: dict[str, Any]) -> bool:
     try:
-        recorded = json.loads(eval_path(model, settings.get("level_guide")).read_text())
+        recorded = json.loads(eval_path(model, settings.get("level_guide"), settings.get("tag")).read_text())
     except (OSError, ValueError):
         return False
     same = isinstance(recorded, dict) and {k: recorded.get(k) for k in settings} == settings
@@ -88,7 +94,7 @@ def evaluate_one(model_path: str, env_id: str, settings: dict[str, Any], env_pac
         levels[str(row["level"])] = {"episodes": row["outcomes"], "wins": row["wins"], "win_rate": row["win_rate"],
                                      "mean_length": row["mean_length"]}  # fmt: skip
     record = {**settings, "env_id": env_id, "model": path.name, "model_sha256": _sha256(path), "results": levels}
-    out = eval_path(path, level_guide)
+    out = eval_path(path, level_guide, settings.get("tag"))
     out.parent.mkdir(exist_ok=True)
     write_text(out, json.dumps(record))
     return f"{path.name}: " + ", ".join(f"level {k} {v['wins']}/{v['episodes']}" for k, v in levels.items())
@@ -103,12 +109,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the episode stream and of the sampled actions")
     parser.add_argument("--level-guide", type=int, default=None, metavar="K",
                         help="play the model's copy of its policy that guides level K instead of the policy")  # fmt: skip
+    parser.add_argument("--tag", default=None, help="write into <the folder>_TAG (letters, digits, _ and -)")
     parser.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)))
     parser.add_argument("--env-package", action="append", default=["relegsim_env"],
                         help="import this package first (registers its envs; relegsim_env always)")  # fmt: skip
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.workers < 1 or any(level < 1 for level in args.levels):
         parser.error("--episodes, --workers and --levels must be at least 1")
+    if args.tag is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", args.tag):
+        parser.error(f"--tag must be letters, digits, _ and - (it names a folder), got {args.tag!r}")
     settings = _settings(args)
     jobs = []
     for record in run_records(args.folder):

@@ -313,3 +313,15 @@ $PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 --v
   --out experiments/out/start3_160k_self_lr0
 final_level3_report experiments/out/start3_160k_self_lr0 experiments/out/start3_160k_share experiments/out/start3_160k_lr0
 $PY experiments/final_eval.py experiments/out/start3_160k_self_lr0 --levels 3 --episodes 400 --workers 2 --level-guide 3
+# ... the copies played greedily (not a lever: greedy play is below sampled play in 5 of the 10 copies)
+for d in start3_160k_self start3_160k_self_lr0; do
+  $PY experiments/final_eval.py experiments/out/$d --levels 3 --episodes 400 --workers 2 --level-guide 3 \
+    --deterministic --tag greedy
+done
+# ... and the annealed copy arm with the copy measured on 100 episodes of its own and replaced by a better policy
+# (LevelGuideEvalCallback: consistent_reversible_20k_self_eval), against both baselines
+$PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 \
+  --variants consistent_reversible_20k_self_eval --initial-levels 3 --checkpoint-every 10000 --save-models \
+  --hyperparams learning_rate:lin_1e-3 --out experiments/out/start3_160k_self_eval_lr0
+final_level3_report experiments/out/start3_160k_self_eval_lr0 experiments/out/start3_160k_share experiments/out/start3_160k_lr0
+$PY experiments/final_eval.py experiments/out/start3_160k_self_eval_lr0 --levels 3 --episodes 400 --workers 2 --level-guide 3

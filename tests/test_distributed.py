@@ -23,7 +23,7 @@ import torch.multiprocessing as mp
 from filelock import FileLock
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_iobc import BetaScheduleCallback, CurriculumCallback, IOBCRecurrentPPO, safe_load
+from sb3_iobc import BetaScheduleCallback, CurriculumCallback, IOBCRecurrentPPO, LevelGuideEvalCallback, safe_load
 from sb3_iobc.callbacks import beta_at
 from sb3_iobc.common import distributed
 from tests.toy_envs import LevelWinEnv
@@ -97,8 +97,10 @@ def _job(rank: int, folder: Path) -> None:
     model = _model(seed)
     model.set_level_guide(2)  # a copy of this rank's initial weights, which differ from rank to rank (rank_seed)
     result_before = th.cat([p.reshape(-1) for p in model.level_guide_policies["2"].parameters()]).clone()
-    model.learn(ROLLOUTS * WORLD * N_ENVS * N_STEPS, callback=_callbacks())
+    measure = LevelGuideEvalCallback(make_vec_env(GuidedLevelWinEnv, n_envs=1, seed=seed + 500), n_eval_episodes=10)
+    model.learn(ROLLOUTS * WORLD * N_ENVS * N_STEPS, callback=[*_callbacks(), measure])
     result = {"trained": _snapshot(model), "seed": seed, "gradient": _gradient_check(model), "guide_taken": result_before}
+    result["evaluations"] = model.level_guide_evaluations
     if distributed.is_main_process():
         model.save(folder / "model.zip")
     distributed.gather_objects(None)  # a barrier: the file is complete before anyone loads it
@@ -177,6 +179,13 @@ def test_a_level_guide_taken_before_learn_is_rank_0s_on_every_rank(two_ranks: di
     for r in ranks:
         assert th.equal(r["trained"]["level_guide"], taken[0])
         assert th.equal(r["resumed"]["level_guide"], taken[0])
+
+
+def test_a_copy_is_measured_over_every_ranks_episodes(two_ranks: dict[str, Any]) -> None:
+    """LevelGuideEvalCallback: each rank plays its share (5) of the 10 episodes; every rank records the sum."""
+    records = [r["evaluations"] for r in two_ranks["ranks"]]
+    assert records[0] == records[1]
+    assert [entry[1:] for entry in records[0]["2"]["history"]] == [["copy", 10, 10]]
 
 
 def test_the_averaged_gradient_is_the_mean_of_the_ranks_gradients(two_ranks: dict[str, Any]) -> None:

@@ -207,6 +207,13 @@ def test_final_eval_plays_a_models_level_guide_copy_on_request(tmp_path: Path, m
         final_eval.evaluate_one(str(tmp_path / "iobc_s0.zip"), "ReLeGSim-Small-v0", {**settings, "level_guide": 2}, ())
     args = ["--levels", "3", "--episodes", "2", "--workers", "1", "--level-guide", "3"]
     assert final_eval.main([str(tmp_path), *args]) == 0  # measured already, the same way
+    greedy = ["--deterministic", "--tag", "greedy"]
+    assert final_eval.main([str(tmp_path), *args, *greedy]) == 0  # beside the first, not over it
+    record = json.loads((tmp_path / "final_eval_level_guide_3_greedy" / "iobc_s0.json").read_text())
+    assert record["stochastic"] is False and record["tag"] == "greedy"
+    assert json.loads((tmp_path / "final_eval_level_guide_3" / "iobc_s0.json").read_text())["stochastic"] is True
+    with pytest.raises(SystemExit):
+        final_eval.main([str(tmp_path), *args, "--tag", "../up"])
 
 
 def test_runs_given_other_hyperparameters_are_another_arm_with_their_own_baseline(tmp_path: Path) -> None:

@@ -186,3 +186,37 @@ def test_what_it_cannot_measure_is_refused_at_the_start() -> None:
     model.set_level_guide(2)
     with pytest.raises(ValueError, match=r"win_rate must be in \(0, 1\]"):
         model.set_level_guide_win_rate(2, 1.5)
+
+
+class MaskedActionWinEnv(ActionWinEnv):
+    """One-step episodes whose ``action_masks()`` allow one of three actions, drawn at random; only that one wins."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.action_space = spaces.Discrete(3)
+        self.allowed = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        obs, info = super().reset(seed=seed, options=options)
+        self.allowed = int(self.np_random.integers(3))
+        return obs, info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        won = int(action) == self.allowed
+        return np.zeros(1, dtype=np.float32), float(won), True, False, {"level": self.level, "is_success": won}
+
+    def action_masks(self) -> np.ndarray:
+        return np.arange(3) == self.allowed
+
+
+def test_a_maskable_copy_is_measured_under_its_masks() -> None:
+    """With one action allowed, and only it winning, a copy played under the masks wins every episode (unmasked, an
+    untrained copy would win about a third)."""
+    from sb3_iobc import IOBCMaskablePPO
+
+    model = IOBCMaskablePPO("MlpPolicy", make_vec_env(MaskedActionWinEnv, n_envs=2, seed=0), n_steps=8, batch_size=16,
+                            n_epochs=1, seed=0, policy_kwargs={"net_arch": [8]})  # fmt: skip
+    model.set_level_guide(1)
+    env = DummyVecEnv([MaskedActionWinEnv])
+    model.learn(16, callback=LevelGuideEvalCallback(env, eval_freq=10_000, n_eval_episodes=30))
+    assert model.level_guide_evaluations["1"]["history"] == [[16, "copy", 30, 30]]
