@@ -116,8 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.workers < 1 or any(level < 1 for level in args.levels):
         parser.error("--episodes, --workers and --levels must be at least 1")
-    if args.tag is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", args.tag):
-        parser.error(f"--tag must be letters, digits, _ and - (it names a folder), got {args.tag!r}")
+    if args.tag is not None and (not re.fullmatch(r"[A-Za-z0-9_-]+", args.tag) or args.tag.startswith("level_guide")):
+        parser.error(f"--tag must be letters, digits, _ and - (it names a folder), not level_guide..., got {args.tag!r}")
     settings = _settings(args)
     jobs = []
     for record in run_records(args.folder):

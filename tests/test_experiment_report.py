@@ -212,8 +212,9 @@ def test_final_eval_plays_a_models_level_guide_copy_on_request(tmp_path: Path, m
     record = json.loads((tmp_path / "final_eval_level_guide_3_greedy" / "iobc_s0.json").read_text())
     assert record["stochastic"] is False and record["tag"] == "greedy"
     assert json.loads((tmp_path / "final_eval_level_guide_3" / "iobc_s0.json").read_text())["stochastic"] is True
-    with pytest.raises(SystemExit):
-        final_eval.main([str(tmp_path), *args, "--tag", "../up"])
+    for tag in ("../up", "level_guide_3"):  # a path, or the name of a copy's own folder
+        with pytest.raises(SystemExit):
+            final_eval.main([str(tmp_path), "--levels", "3", "--episodes", "2", "--workers", "1", "--tag", tag])
 
 
 def test_runs_given_other_hyperparameters_are_another_arm_with_their_own_baseline(tmp_path: Path) -> None:

@@ -111,7 +111,7 @@ def test_a_lucky_first_count_is_not_enough() -> None:
     model.set_level_guide(2)
     callback = LevelGuideEvalCallback(_eval_env(), levels=[2], eval_freq=16, n_eval_episodes=10)
     model.learn(16, callback=callback)
-    counts = iter([(9, 10), (4, 10)])
+    counts = iter([(9, 10), (4, 10), (3, 10)])
     callback.measure = lambda policy, level: next(counts)  # type: ignore[method-assign]
     before = {k: v.clone() for k, v in model.level_guide_policies["2"].state_dict().items()}
     credit = model.level_guide_win_rates["2"]
@@ -122,6 +122,9 @@ def test_a_lucky_first_count_is_not_enough() -> None:
     assert model.level_guide_win_rates["2"] == credit
     for name, value in model.level_guide_policies["2"].state_dict().items():
         th.testing.assert_close(value, before[name])
+    model.learn(16, callback=callback, reset_num_timesteps=False)  # behind the copy: measured once, not again
+    record = model.level_guide_evaluations["2"]
+    assert record["history"][-1] == [48, "policy", 3, 10] and record["history"][-2][1] == "confirm"
 
 
 def test_the_measurements_are_saved_with_the_model(tmp_path: Any) -> None:
@@ -153,7 +156,7 @@ def test_an_eval_env_given_by_its_id_is_made_and_measured() -> None:
 def test_an_eval_env_that_plays_other_levels_is_named() -> None:
     model = _model()
     model.set_level_guide(2)
-    with pytest.raises(ValueError, match=r"played level 1 .* asked for level 2 only"):
+    with pytest.raises(ValueError, match=r"info\['level'\] = 1 after set_level_distribution asked for level 2 only"):
         model.learn(16, callback=LevelGuideEvalCallback(_eval_env(obey=False), n_eval_episodes=20))
 
 
@@ -220,3 +223,84 @@ def test_a_maskable_copy_is_measured_under_its_masks() -> None:
     env = DummyVecEnv([MaskedActionWinEnv])
     model.learn(16, callback=LevelGuideEvalCallback(env, eval_freq=10_000, n_eval_episodes=30))
     assert model.level_guide_evaluations["1"]["history"] == [[16, "copy", 30, 30]]
+
+
+def test_a_copy_handed_over_by_the_curriculum_is_measured_in_the_same_rollout() -> None:
+    """After the CurriculumCallback, the copy it hands over at a rollout's end is measured at that end, before the
+    next update; a copy made again by hand (set_level_guide) is measured anew."""
+    from sb3_iobc import CurriculumCallback
+
+    model = _model()
+    _always(model.policy, 1)  # level 1 promotes on the first rollout's episodes
+    curriculum = CurriculumCallback(num_levels=2, initial_levels=1, window=10, min_episodes=10, confidence=0.5,
+                                    self_guide_levels=[1])  # fmt: skip
+    callback = LevelGuideEvalCallback(_eval_env(), eval_freq=10_000, n_eval_episodes=10)
+    model.learn(16, callback=[curriculum, callback])
+    assert model.curriculum_state["passed_with"] == {"1": [10, 10]}
+    assert model.level_guide_evaluations["1"]["history"] == [[16, "copy", 10, 10]]
+    model.set_level_guide(1, win_rate=0.95)
+    assert "1" not in model.level_guide_evaluations
+    _always(model.level_guide_policies["1"], 0)
+    model.learn(16, callback=[curriculum, callback], reset_num_timesteps=False)
+    assert model.level_guide_evaluations["1"]["history"] == [[32, "copy", 0, 10]]
+    assert model.level_guide_win_rates["1"] is None
+
+
+def test_the_copies_own_way_of_acting_is_measured_unless_told_otherwise() -> None:
+    """``deterministic=None`` plays as the copies answer (``level_guide_deterministic``): a copy whose most likely
+    action wins while its samples mostly lose wins every episode played greedily."""
+    model = _model()
+    model.set_level_guide(2)
+    with th.no_grad():  # most likely action 1 (p = 0.6): greedy always wins, sampled about 60 %
+        model.level_guide_policies["2"].action_net.weight.zero_()
+        model.level_guide_policies["2"].action_net.bias.copy_(th.tensor([0.0, 0.405]))
+    model.level_guide_deterministic = True
+    callback = LevelGuideEvalCallback(_eval_env(), n_eval_episodes=50)
+    model.learn(16, callback=callback)
+    assert model.level_guide_evaluations["2"]["history"][0][2] == 50
+    sampled = LevelGuideEvalCallback(_eval_env(), n_eval_episodes=50, deterministic=False)
+    sampled.init_callback(model)
+    wins, n = sampled.measure(model.level_guide_policies["2"], 2)
+    assert n == 50 and 15 < wins < 45
+
+
+class SilentActionWinEnv(ActionWinEnv):
+    """ActionWinEnv whose episodes report no outcome."""
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, reward, done, truncated, info = super().step(action)
+        return obs, reward, done, truncated, {"level": info["level"]}
+
+
+def test_what_it_cannot_measure_in_training_is_named() -> None:
+    model = _model()
+    model.set_level_guide(2)
+    with pytest.raises(RuntimeError, match=r"no episode of level 2 reported info\['is_success'\]"):
+        model.learn(16, callback=LevelGuideEvalCallback(DummyVecEnv([SilentActionWinEnv])))
+    model = _model()
+    model.set_level_guide(3)  # a level the env does not have
+    with pytest.raises(ValueError, match=r"level 3 is not one of the eval env's 1..2"):
+        model.learn(16, callback=LevelGuideEvalCallback(_eval_env()))
+
+
+def test_normalization_must_be_alike_on_both_envs() -> None:
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    env = VecNormalize(make_vec_env(ActionWinEnv, n_envs=2, seed=0))
+    model = IOBCRecurrentPPO("MlpLstmPolicy", env, n_steps=8, batch_size=16, policy_kwargs=SMALL)
+    with pytest.raises(TypeError, match="the training env is behind a VecNormalize and the eval env is not"):
+        model.learn(16, callback=LevelGuideEvalCallback(_eval_env()))
+    model.set_level_guide(1)
+    frozen = VecNormalize(_eval_env(), training=False, norm_reward=False)
+    model.learn(16, callback=LevelGuideEvalCallback(frozen, n_eval_episodes=5))
+    assert model.level_guide_evaluations["1"]["episodes"] == 5
+    np.testing.assert_array_equal(frozen.obs_rms.mean, env.obs_rms.mean)  # synced from the training env's
+
+
+def test_a_maskable_policys_eval_env_needs_masks() -> None:
+    from sb3_iobc import IOBCMaskablePPO
+
+    model = IOBCMaskablePPO("MlpPolicy", make_vec_env(MaskedActionWinEnv, n_envs=2, seed=0), n_steps=8, batch_size=16,
+                            policy_kwargs={"net_arch": [8]})  # fmt: skip
+    with pytest.raises(TypeError, match=r"has no action_masks\(\)"):
+        model.learn(16, callback=LevelGuideEvalCallback(_eval_env()))

@@ -367,7 +367,9 @@ class IOBCMixin:
         each episode start. β stays whatever the schedule makes it (with an adaptive ``BetaScheduleCallback``, the
         level's target becomes ``win_rate``).
 
-        The copy is saved with the model (its weights beside the policy's) and ``level_guide_win_rates`` names it.
+        The copy is saved with the model (its weights beside the policy's) and ``level_guide_win_rates`` names it;
+        a :class:`~sb3_iobc.callbacks.LevelGuideEvalCallback` record of the level (``level_guide_evaluations``) is
+        dropped, so that the callback measures the new copy.
         Call it between rollouts (at a callback's rollout end, as the curriculum does, or outside ``learn``): the
         env is then at the observation the agent acts on next, whose action masks a maskable copy acts under.
 
@@ -381,6 +383,9 @@ class IOBCMixin:
             raise ValueError(f"set_level_guide: win_rate must be in (0, 1] or None, got {win_rate!r}")
         self._add_level_guide(int(level), None if win_rate is None else float(win_rate))
         self.level_guide_policies[str(int(level))].load_state_dict(self.policy.state_dict())
+        evaluations = getattr(self, "level_guide_evaluations", None)
+        if evaluations:  # LevelGuideEvalCallback's measurement was of the previous copy
+            evaluations.pop(str(int(level)), None)
         # The copy's ongoing episodes go on from the agent's own state, which is the copy's (the same weights).
         agent, mine = getattr(self, "_last_lstm_states", None), self._level_guide_states
         if agent is not None and mine is not None:
