@@ -3,6 +3,7 @@
 python experiments/report.py experiments/out/main experiments/out/ablations
 python experiments/report.py experiments/out/bc_plateau     # the cloning runs of experiments/bc_plateau.py
 python experiments/report.py --level3 experiments/out/level3_fix   # issue #21 §1's test: passing level 3 and keeping it
+python experiments/report.py --level3 --plain-baseline A B  # ... every arm against the baseline run without overrides
 python experiments/report.py --claims experiments/out/A experiments/out/B  # issue #21 §2: bootstrap intervals, Fig. 9
 """
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -214,14 +216,16 @@ def _configuration(group: dict[int, dict[str, Any]]) -> tuple[tuple[str, str], .
     return _overrides(next(iter(group.values())))
 
 
-def _pick(arms: dict[str, dict[int, dict[str, Any]]], names: list[str], arm: str) -> str:
-    """Of several equally good baselines, the one run with ``arm``'s overrides (the same hyperparameters) and in its
-    folder (the same install), else the one with its overrides, else the one in its folder, else the first."""
+def _pick(arms: dict[str, dict[int, dict[str, Any]]], names: list[str], arm: str, plain: bool = False) -> str:
+    """Of several equally good baselines, the one run with ``arm``'s overrides (the same hyperparameters; ``plain``:
+    with none, the baseline's own configuration) and in its folder (the same install), else the one with those
+    overrides, else the one in its folder, else the first."""
     group = arms[arm]
-    return min(names, key=lambda n: (_configuration(arms[n]) != _configuration(group), _folder(arms[n]) != _folder(group)))
+    wanted = () if plain else _configuration(group)
+    return min(names, key=lambda n: (_configuration(arms[n]) != wanted, _folder(arms[n]) != _folder(group)))
 
 
-def _reference(arms: dict[str, dict[int, dict[str, Any]]], arm: str, baseline: str) -> str | None:
+def _reference(arms: dict[str, dict[int, dict[str, Any]]], arm: str, baseline: str, plain: bool = False) -> str | None:
     """The Fig. 9 reference of ``arm``: the ``baseline`` arm of its curriculum start (``initial_levels``, None: the
     config's) with the largest budget (the one that got furthest); None if its start has none. Arms are only compared
     with a baseline of their own start."""
@@ -229,17 +233,19 @@ def _reference(arms: dict[str, dict[int, dict[str, Any]]], arm: str, baseline: s
     if not own:
         return None
     top = max(_budget(arms[n]) for n in own)
-    return _pick(arms, [n for n in own if _budget(arms[n]) == top], arm)
+    return _pick(arms, [n for n in own if _budget(arms[n]) == top], arm, plain)
 
 
-def _baseline_at_equal_budget(arms: dict[str, dict[int, dict[str, Any]]], arm: str, baseline: str) -> str | None:
+def _baseline_at_equal_budget(
+    arms: dict[str, dict[int, dict[str, Any]]], arm: str, baseline: str, plain: bool = False
+) -> str | None:
     """The ``baseline`` arm of ``arm``'s start and budget (final win rates compare at equal budget), else the one of
-    its start with the largest budget; None if its start has none."""
+    its start with the largest budget; None if its start has none (``plain``: see :func:`_pick`)."""
     group = arms[arm]
     equal = [
         n for n, g in arms.items() if _variant(g) == baseline and _start(g) == _start(group) and _budget(g) == _budget(group)
     ]
-    return _pick(arms, equal, arm) if equal else _reference(arms, arm, baseline)
+    return _pick(arms, equal, arm, plain) if equal else _reference(arms, arm, baseline, plain)
 
 
 def _reached(run: dict[str, Any], level: int) -> float | None:
@@ -247,13 +253,15 @@ def _reached(run: dict[str, Any], level: int) -> float | None:
     return None if v is None else float(v)
 
 
-def level3_table(folders: Path | list[Path], baseline: str = "baseline") -> str:
+def level3_table(folders: Path | list[Path], baseline: str = "baseline", plain: bool = False) -> str:
     """Issue #21 §1's test: the steps to pass level 3 (level 4 unlocked) and the final level-3 win rate, per arm.
 
     Against ``baseline`` of the same seeds: the ratio of the median steps (≤ 0.5 asked), and per seed whether the
     arm's final level-3 win rate is ≥ ``LEVEL3_KEEP`` and above the baseline's (4 of 5 seeds asked). Medians with a
     percentile-bootstrap 95 % interval over the seeds; a seed that never passed counts as above the budget. Where
-    experiments/final_eval.py measured the final policies, the same test on those measurements follows.
+    experiments/final_eval.py measured the final policies, the same test on those measurements follows, and where it
+    measured the runs' level-3 copies (``--level-guide 3``), a table of those. ``plain``: every arm against the
+    baseline run without overrides (its own configuration) rather than the one run with the arm's.
     """
     folders = [folders] if isinstance(folders, Path) else folders
     by_arm = _arms(folders)
@@ -279,7 +287,7 @@ def level3_table(folders: Path | list[Path], baseline: str = "baseline") -> str:
 
     for arm in sorted(by_arm, key=lambda a: (a in is_base, a)):
         group = by_arm[arm]
-        base_name = None if arm in is_base else _baseline_at_equal_budget(by_arm, arm, baseline)
+        base_name = None if arm in is_base else _baseline_at_equal_budget(by_arm, arm, baseline, plain)
         base = by_arm[base_name] if base_name else {}
         seeds = sorted(group)
         steps = [passed(group[s]) for s in seeds]
@@ -315,10 +323,51 @@ def level3_table(folders: Path | list[Path], baseline: str = "baseline") -> str:
                          f"{'never' if passed(r) is None else f'{passed(r):,.0f}'} / "
                          + (f"{final3(r):.2f}" if played else "level 3 never opened"))  # fmt: skip
         out.append(f"| {s} | " + " | ".join(cells) + " |")
-    return "\n".join(out) + "\n" + _evaluated_table(by_arm, is_base, baseline)
+    return "\n".join(out) + "\n" + _evaluated_table(by_arm, is_base, baseline, plain) + _copies_table(by_arm)
 
 
-def _evaluated_table(by_arm: dict[str, dict[int, dict[str, Any]]], is_base: set[str], baseline: str) -> str:
+def _copies_table(by_arm: dict[str, dict[int, dict[str, Any]]], level: int = 3) -> str:
+    """Per run, its level-``level`` copy as experiments/final_eval.py ``--level-guide`` measured it, beside the final
+    policy's measurement, and, for a run with LevelGuideEvalCallback, its own last count and how often the copy was
+    replaced (``level_guide_evaluations`` in the model's data); empty if no copy was measured."""
+    out = []
+    for arm in sorted(by_arm):
+        cells = []
+        for s, run in sorted(by_arm[arm].items()):
+            record = Path(run["_record"])
+            path = record.parent / f"final_eval_level_guide_{level}" / record.name
+            if not path.exists():
+                continue
+            measured = json.loads(path.read_text())
+            model = record.with_suffix(".zip")
+            if model.exists() and measured.get("model_sha256") != hashlib.sha256(model.read_bytes()).hexdigest():
+                raise SystemExit(f"{path} measured another model than {model}: run experiments/final_eval.py "
+                                 f"{record.parent} --level-guide {level} again")  # fmt: skip
+            copy = measured["results"][str(level)]
+            cell = f"s{s}: {copy['win_rate']:.3f} ({copy['wins']}/{copy['episodes']})"
+            final = _evaluated(run, level)
+            if final is not None:
+                cell += f", final {final['win_rate'] - copy['win_rate']:+.3f}"
+            if model.exists():
+                with zipfile.ZipFile(model) as z:
+                    own = (json.loads(z.read("data")).get("level_guide_evaluations") or {}).get(str(level))
+                if own:
+                    cell += (f", its own count {own['wins']}/{own['episodes']} at {own['measured_at']:,} steps, "
+                             f"replaced {own['refreshes']}x")  # fmt: skip
+            cells.append(cell)
+        if cells:
+            out.append(f"| {arm} | {'; '.join(cells)} |")
+    if not out:
+        return ""
+    head = [f"\nThe level-{level} copies (experiments/final_eval.py --level-guide {level}, the same episodes): win rate "
+            "(wins / episodes), the final policy's difference to it, and, with LevelGuideEvalCallback, the count that "
+            "credited the last copy and how often the copy was replaced:\n", "| arm | per seed |", "|---|---|"]  # fmt: skip
+    return "\n".join(head + out) + "\n"
+
+
+def _evaluated_table(
+    by_arm: dict[str, dict[int, dict[str, Any]]], is_base: set[str], baseline: str, plain: bool = False
+) -> str:
     """The keep test on the final policies as experiments/final_eval.py measured them (empty if it did not)."""
     measured = {a: {s: m for s, r in g.items() if (m := _evaluated(r)) is not None} for a, g in by_arm.items()}
     measured = {a: m for a, m in measured.items() if m}
@@ -338,7 +387,7 @@ def _evaluated_table(by_arm: dict[str, dict[int, dict[str, Any]]], is_base: set[
     rows = []
     for arm in sorted(measured, key=lambda a: (a in is_base, a)):
         mine = measured[arm]
-        base_name = None if arm in is_base else _baseline_at_equal_budget(by_arm, arm, baseline)
+        base_name = None if arm in is_base else _baseline_at_equal_budget(by_arm, arm, baseline, plain)
         base = measured.get(base_name or "", {})
         rates = [mine[s]["win_rate"] for s in sorted(mine)]
         rmed, rlo, rhi = bootstrap_median(rates)
@@ -434,7 +483,8 @@ if __name__ == "__main__":
         print(claims_table([Path(a) for a in args[1:]]))
         sys.exit(0)
     if args and args[0] == "--level3":  # one table over the folders: an arm against the baseline of any of them
-        print(level3_table([Path(a) for a in args[1:]]))
+        plain = args[1:2] == ["--plain-baseline"]
+        print(level3_table([Path(a) for a in args[1 + plain :]], plain=plain))
         sys.exit(0)
     for arg in args:
         folder = Path(arg)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -239,3 +240,27 @@ def test_runs_given_other_hyperparameters_are_another_arm_with_their_own_baselin
     assert cells(text, "iobc (start 3)")[3] == "0.50" and cells(text, "iobc (start 3)")[5].startswith("0 of 3")
     annealed_arm = cells(text, "iobc (start 3) {learning_rate=lin_1e-3}")
     assert annealed_arm[3] == "0.20" and annealed_arm[5].startswith("3 of 3")  # 12 k / 60 k; 0.7 above 0.5
+    # --plain-baseline: every arm against the baseline run without overrides (its own configuration)
+    text = report.level3_table([plain, annealed, arm_only], plain=True)
+    annealed_arm = cells(text, "iobc (start 3) {learning_rate=lin_1e-3}")
+    assert annealed_arm[3] == "0.30" and annealed_arm[5].startswith("0 of 3")  # 12 k / 40 k; 0.7 below 0.8
+
+
+def test_the_level_3_copies_are_tabulated_beside_the_final_policies(tmp_path: Path) -> None:
+    """Where final_eval measured the runs' copies (--level-guide 3), --level3 lists them per seed with the final
+    policy's difference to each, and the count LevelGuideEvalCallback credited the last copy with."""
+    for seed in range(2):
+        _run(tmp_path, "baseline", seed, {1: 0, 2: 0, 3: 0, 4: 40_000}, 0.8, start=3)
+        _run(tmp_path, "iobc", seed, {1: 0, 2: 0, 3: 0, 4: 20_000}, 0.7, start=3)
+    evaluations = {"3": {"win_rate": 0.8, "wins": 80, "episodes": 100, "measured_at": 50_000, "refreshes": 2}}
+    with zipfile.ZipFile(tmp_path / "iobc_s0_start3.zip", "w") as z:  # the model's data member, all the table reads
+        z.writestr("data", json.dumps({"level_guide_evaluations": evaluations}))
+    sha = hashlib.sha256((tmp_path / "iobc_s0_start3.zip").read_bytes()).hexdigest()
+    for folder, seed, wins in (("final_eval", 0, 300), ("final_eval_level_guide_3", 0, 280), ("final_eval", 1, 200)):
+        (tmp_path / folder).mkdir(exist_ok=True)
+        result = {"3": {"episodes": 400, "wins": wins, "win_rate": wins / 400, "mean_length": 40.0}}
+        record = {"levels": [3], "episodes": 400, "stochastic": True, "seed": 0, "results": result}
+        (tmp_path / folder / f"iobc_s{seed}_start3.json").write_text(json.dumps({**record, "model_sha256": sha}))
+    text = report.level3_table([tmp_path])
+    line = next(ln for ln in text.splitlines() if ln.startswith("| iobc (start 3) | s0: 0.700"))
+    assert line == "| iobc (start 3) | s0: 0.700 (280/400), final +0.050, its own count 80/100 at 50,000 steps, replaced 2x |"
