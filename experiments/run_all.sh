@@ -323,5 +323,14 @@ done
 $PY -m sb3_iobc.app.compare --timesteps 160000 --seeds 0 1 2 3 4 --workers 2 \
   --variants consistent_reversible_20k_self_eval --initial-levels 3 --checkpoint-every 10000 --save-models \
   --hyperparams learning_rate:lin_1e-3 --out experiments/out/start3_160k_self_eval_lr0
-final_level3_report experiments/out/start3_160k_self_eval_lr0 experiments/out/start3_160k_share experiments/out/start3_160k_lr0
 $PY experiments/final_eval.py experiments/out/start3_160k_self_eval_lr0 --levels 3 --episodes 400 --workers 2 --level-guide 3
+final_level3_report experiments/out/start3_160k_self_eval_lr0 experiments/out/start3_160k_share experiments/out/start3_160k_lr0 \
+  experiments/out/start3_160k_self_lr0
+$PY experiments/report.py --level3 --plain-baseline experiments/out/start3_160k_share experiments/out/start3_160k_lr0 \
+  experiments/out/start3_160k_self_lr0 experiments/out/start3_160k_self_eval_lr0 >> experiments/out/start3_160k_self_eval_lr0/tables.md
+# ... and the constant-rate baseline given 240 k steps (the arm's 160 k plus about its evaluation episodes' steps)
+$PY -m sb3_iobc.app.compare --timesteps 240000 --seeds 0 1 2 3 4 --workers 2 --variants baseline --initial-levels 3 \
+  --checkpoint-every 10000 --save-models --out experiments/out/start3_240k_baseline
+$PY experiments/final_eval.py experiments/out/start3_240k_baseline --levels 3 --episodes 400 --workers 2
+$PY experiments/report.py --level3 experiments/out/start3_240k_baseline experiments/out/start3_160k_self_eval_lr0 \
+  > experiments/out/start3_240k_baseline/tables.md
