@@ -96,6 +96,11 @@ def is_finite_non_negative(value: Any) -> bool:
     return not isinstance(value, bool) and isinstance(value, numbers.Real) and math.isfinite(value) and float(value) >= 0
 
 
+def is_positive_integer(value: Any) -> bool:
+    """Whether ``value`` is an integer >= 1 (a Python or numpy int, not a bool): a level, a count, a step period."""
+    return not isinstance(value, bool) and isinstance(value, int | np.integer) and bool(value >= 1)
+
+
 def is_win_rate(value: Any) -> bool:
     """Whether ``value`` is a win rate in (0, 1] (an int or a float, not a bool): a guide's, or a copy's at the pass."""
     return not isinstance(value, bool) and isinstance(value, int | float) and 0.0 < value <= 1.0
@@ -631,8 +636,7 @@ class CurriculumCallback(BaseCallback):
         levels = () if self_guide_levels is None else self_guide_levels
         if isinstance(levels, str | bytes) or not isinstance(levels, tuple | list):
             raise ValueError(f"self_guide_levels must be a list of levels, got {self_guide_levels!r}")
-        bad = [k for k in levels if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1]
-        if bad or len(set(levels)) != len(levels):
+        if not all(map(is_positive_integer, levels)) or len(set(levels)) != len(levels):
             raise ValueError(f"self_guide_levels must be distinct levels (integers >= 1), got {self_guide_levels!r}")
         self.self_guide_levels = tuple(sorted(int(k) for k in levels))
         self._num_levels_arg = None if num_levels is None else int(num_levels)
@@ -945,13 +949,13 @@ class LevelGuideEvalCallback(BaseCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
-        if isinstance(eval_freq, bool) or not isinstance(eval_freq, int | np.integer) or eval_freq < 1:
+        if not is_positive_integer(eval_freq):
             raise ValueError(f"eval_freq must be an integer >= 1 (env steps), got {eval_freq!r}")
-        if isinstance(n_eval_episodes, bool) or not isinstance(n_eval_episodes, int | np.integer) or n_eval_episodes < 1:
+        if not is_positive_integer(n_eval_episodes):
             raise ValueError(f"n_eval_episodes must be an integer >= 1, got {n_eval_episodes!r}")
         if levels is not None:
             bad = isinstance(levels, str | bytes) or not isinstance(levels, Sequence)
-            if bad or any(isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1 for k in levels):
+            if bad or not all(map(is_positive_integer, levels)):
                 raise ValueError(f"levels must be a list of levels (integers >= 1) or None, got {levels!r}")
         if env_kwargs is not None and not isinstance(eval_env, str):
             raise ValueError("env_kwargs is for an eval_env given as a Gymnasium id; this eval_env is built already")

@@ -54,7 +54,14 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 
-from sb3_iobc.callbacks import TIME_SCHEDULES, beta_at, check_level_beta, is_finite_non_negative, is_win_rate
+from sb3_iobc.callbacks import (
+    TIME_SCHEDULES,
+    beta_at,
+    check_level_beta,
+    is_finite_non_negative,
+    is_positive_integer,
+    is_win_rate,
+)
 from sb3_iobc.common import distributed
 from sb3_iobc.common.demonstrations import Demonstrations, DemonstrationSampler, demonstration_log_prob
 from sb3_iobc.common.guides import as_action_space_element
@@ -377,7 +384,7 @@ class IOBCMixin:
         :param win_rate: the win rate the policy had on the level when copied (the curriculum's pass window), the
             target of an adaptive β for the level; ``None``: not known (the β rule keeps the env guide's rate)
         """
-        if isinstance(level, bool) or not isinstance(level, int | np.integer) or level < 1:
+        if not is_positive_integer(level):
             raise ValueError(f"set_level_guide: level must be an integer >= 1, got {level!r}")
         if win_rate is not None and not is_win_rate(win_rate):
             raise ValueError(f"set_level_guide: win_rate must be in (0, 1] or None, got {win_rate!r}")
