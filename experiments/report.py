@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 from babyai import bootstrap_median
+from final_eval import eval_path
 
 LEVEL3_KEEP = 0.6  # issue #21 §1: the final level-3 win rate IOBC must keep
 
@@ -178,20 +179,22 @@ def _overrides(run: dict[str, Any]) -> tuple[tuple[str, str], ...]:
     return tuple(sorted((str(k), str(v)) for k, v in given.items()))
 
 
-def _evaluated(run: dict[str, Any], level: int = 3) -> dict[str, Any] | None:
+def _evaluated(run: dict[str, Any], level: int = 3, level_guide: int | None = None) -> dict[str, Any] | None:
     """The final policy's measurement on ``level`` by experiments/final_eval.py (``final_eval/<stem>.json`` in the
-    run's folder), if any. Where the run's model is still beside it, the measurement must be of that model (its
-    SHA-256): a run redone after it was measured is refused, not reported with the old policy's rates."""
+    run's folder; with ``level_guide``, its level-K copy's, ``final_eval_level_guide_K/``), if any. Where the run's
+    model is still beside it, the measurement must be of that model (its SHA-256): a run redone after it was measured
+    is refused, not reported with the old policy's rates."""
     record = Path(run["_record"])
-    path = record.parent / "final_eval" / record.name
+    model = record.with_suffix(".zip")
+    path = eval_path(model, level_guide)
     if not path.exists():
         return None
     recorded = json.loads(path.read_text())
-    model = record.with_suffix(".zip")
     if model.exists() and recorded.get("model_sha256") != hashlib.sha256(model.read_bytes()).hexdigest():
         why = "SHA-256 differs" if recorded.get("model_sha256") else "it records no SHA-256 to check"
+        again = "" if level_guide is None else f" --level-guide {level_guide}"
         raise SystemExit(f"{path} measured another model than {model} ({why}): run "
-                         f"experiments/final_eval.py {record.parent} again")  # fmt: skip
+                         f"experiments/final_eval.py {record.parent}{again} again")  # fmt: skip
     result = recorded["results"].get(str(level))
     return None if result is None else {**result, "stochastic": recorded["stochastic"], "seed": recorded["seed"]}
 
@@ -334,16 +337,10 @@ def _copies_table(by_arm: dict[str, dict[int, dict[str, Any]]], level: int = 3) 
     for arm in sorted(by_arm):
         cells = []
         for s, run in sorted(by_arm[arm].items()):
-            record = Path(run["_record"])
-            path = record.parent / f"final_eval_level_guide_{level}" / record.name
-            if not path.exists():
+            copy = _evaluated(run, level, level_guide=level)
+            if copy is None:
                 continue
-            measured = json.loads(path.read_text())
-            model = record.with_suffix(".zip")
-            if model.exists() and measured.get("model_sha256") != hashlib.sha256(model.read_bytes()).hexdigest():
-                raise SystemExit(f"{path} measured another model than {model}: run experiments/final_eval.py "
-                                 f"{record.parent} --level-guide {level} again")  # fmt: skip
-            copy = measured["results"][str(level)]
+            model = Path(run["_record"]).with_suffix(".zip")
             cell = f"s{s}: {copy['win_rate']:.3f} ({copy['wins']}/{copy['episodes']})"
             final = _evaluated(run, level)
             if final is not None:
